@@ -1,0 +1,84 @@
+"""Compile the registered algorithm set for one target (CPU or CUDA).
+
+A :class:`KernelSet` holds a namespace in which every registered algorithm name refers
+to that target's compiled version. Functions are *cloned* with the namespace as their
+globals, so one Python source serves both compilers; compilation itself is lazy (numba
+types and compiles a function when a kernel that uses it is first launched), so a scene
+pays only for what its step calls.
+
+Kernel launchers are generated from each body's signature:
+
+CPU::
+
+    def launch(n, a, b):
+        for i in prange(n):
+            body(i, a, b)
+
+CUDA::
+
+    def launch(n, a, b):
+        i = cuda.grid(1)
+        if i < n:
+            body(i, a, b)
+"""
+import inspect
+import math
+import types as pytypes
+
+import numba
+
+from . import registry
+
+
+def _clone(fn, ns):
+    return pytypes.FunctionType(fn.__code__, ns, fn.__name__, fn.__defaults__, fn.__closure__)
+
+
+class KernelSet:
+    """All algorithms compiled for one (target, precision, bindings) combination.
+
+    Parameters
+    ----------
+    target : CPUTarget or CUDATarget
+    real : numba float type (``numba.float32`` or ``numba.float64``)
+    bindings : dict name -> registered algorithm name; lets a scene choose which
+        implementation a generic name (``cell_hash``, ``pair_term`` ...) refers to.
+    """
+
+    def __init__(self, target, real, bindings=None):
+        # importing the kernels package fills the registry
+        from .. import kernels  # noqa: F401
+
+        self.target = target
+        self.real = real
+        self.bindings = dict(bindings or {})
+        ns = {"__builtins__": __builtins__, "math": math, "real": real}
+        ns.update(registry.CONSTANTS)
+        ns.update(target.primitives())
+        target.finalize(ns)
+        self.ns = ns
+        for name, fn in registry.DEVICE.items():
+            ns[name] = target.device(_clone(fn, ns))
+        for name, fn in registry.KERNELS.items():
+            ns[name] = target.device(_clone(fn, ns))
+        for alias, name in self.bindings.items():
+            if name not in registry.DEVICE and name not in registry.KERNELS:
+                raise KeyError(f"binding {alias!r} -> unknown algorithm {name!r}")
+            ns[alias] = ns[name]
+        self._launchers = {}
+
+    def launcher(self, name):
+        name = self.bindings.get(name, name)
+        lk = self._launchers.get(name)
+        if lk is None:
+            body = registry.KERNELS[name]
+            args = list(inspect.signature(body).parameters)[1:]
+            lk = self.target.make_launcher(name, args, self.ns)
+            self._launchers[name] = lk
+        return lk
+
+    def launch(self, name, n, *args):
+        """Run kernel body ``name`` for every ``i`` in ``range(n)``."""
+        if n <= 0:
+            return
+        self.target.run(self.launcher(name), int(n), args)

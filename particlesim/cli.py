@@ -1,0 +1,156 @@
+"""The ``particlesim`` command line: a thin layer over the Python API.
+
+Exit status: 0 on success, 2 for bad input (a scene file, an argument, an HDF5 file),
+1 when a run fails (NaN, instability).
+"""
+import argparse
+import os
+import sys
+import time
+import warnings
+
+EXIT_BAD_INPUT = 2
+
+
+class Progress:
+    """A one-line progress bar on stderr (only when stderr is a terminal)."""
+
+    def __init__(self, total, enabled=None):
+        self.total = total
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.t0 = time.perf_counter()
+
+    def __call__(self, done, total):
+        if not self.enabled:
+            return
+        frac = done / max(total, 1)
+        bar = "#" * int(30 * frac)
+        el = time.perf_counter() - self.t0
+        eta = el / frac - el if frac > 0 else 0
+        sys.stderr.write(f"\r[{bar:<30}] {done}/{total} steps  {el:.1f} s  eta {eta:.1f} s")
+        if done >= total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _fail(msg):
+    print(f"particlesim: error: {msg}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def cmd_run(a):
+    from .scene import load_scene
+    from .simulation import Simulation, SimulationError
+
+    scene = load_scene(a.scene, a.set or ())
+    steps = a.steps if a.steps is not None else scene["scene"]["steps"]
+    every = a.every or scene["output"]["every"]
+    out = a.out or scene["output"]["path"]
+    if out and os.path.exists(out) and not a.overwrite:
+        return _fail(f"{out}: output exists (use --overwrite to replace it)")
+    t0 = time.perf_counter()
+    sim = Simulation(scene, backend=a.backend, precision=a.precision)
+    writer = sim.open_writer(out, overwrite=a.overwrite) if out else None
+    ke0 = sim.kinetic_energy()
+    t1 = time.perf_counter()
+    try:
+        sim.run(steps, writer=writer, every=every, progress=Progress(steps, a.progress))
+    except SimulationError as e:
+        print(f"particlesim: run failed: {e}", file=sys.stderr)
+        return 1
+    finally:
+        if writer is not None:
+            writer.close()
+    t2 = time.perf_counter()
+    ke1 = sim.kinetic_energy()
+    print(f"scene      {scene.name} ({scene.source})")
+    print(f"backend    {a.backend}, {sim.precision}, {sim.integrator}, "
+          f"grid {scene['collisions']['grid'] if sim.collisions else 'none'}")
+    print(f"particles  {sim.n}")
+    print(f"steps      {steps} x dt {sim.dt:g} = t {sim.time:g}"
+          + (f"   (dt/t_c = {sim.dt_over_tc():.3g})" if sim.collisions else ""))
+    print(f"kinetic    {ke0:.6g} -> {ke1:.6g}")
+    print(f"wall       {t2 - t1:.2f} s run + {t1 - t0:.2f} s setup/compile; "
+          f"{sim.n * steps / max(t2 - t1, 1e-12) / 1e6:.2f} M particle-steps/s")
+    if writer is not None:
+        print(f"output     {out} ({writer.n_frames} frames every {every} steps)")
+    return 0
+
+
+def cmd_scenes(a):
+    from .scene import builtin_scenes, load_scene
+    for name in builtin_scenes():
+        sc = load_scene(name)
+        print(f"{name:<16} {sc['scene']['description']}")
+    return 0
+
+
+def cmd_info(a):
+    from .io import summarize
+    print(summarize(a.file))
+    return 0
+
+
+def cmd_bench(a):
+    from .bench import bench_dem, dumps, format_record
+    if a.model != "dem":
+        return _fail(f"bench: unknown case {a.model!r}; available: dem")
+    if a.n <= 0 or a.steps <= 0:
+        return _fail("bench: --n and --steps must be positive")
+    rec = bench_dem(a.n, a.steps, a.grid, a.hash, a.backend, a.precision, a.repeats)
+    print(dumps(rec) if a.json else format_record(rec))
+    return 0
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="particlesim", description="Particle systems on CPU, CUDA and MPI.")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run a scene")
+    r.add_argument("scene", nargs="?", default="cube", help="built-in scene name or FILE.toml")
+    r.add_argument("--steps", type=int)
+    r.add_argument("--out", help="trajectory file (H5MD); default: the scene's [output] path")
+    r.add_argument("--every", type=int, help="write a frame every K steps")
+    r.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
+    r.add_argument("--precision", choices=("float32", "float64"))
+    r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scene key")
+    r.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    r.add_argument("--progress", action="store_true", default=None, help="force the progress bar")
+    r.set_defaults(func=cmd_run)
+    s = sub.add_parser("scenes", help="list the built-in scenes")
+    s.set_defaults(func=cmd_scenes)
+    i = sub.add_parser("info", help="summarise a trajectory file")
+    i.add_argument("file")
+    i.set_defaults(func=cmd_info)
+    b = sub.add_parser("bench", help="benchmark a model")
+    b.add_argument("model", help="dem")
+    b.add_argument("--n", type=int, default=65536)
+    b.add_argument("--steps", type=int, default=100)
+    b.add_argument("--grid", choices=("sort", "atomic"), default="sort")
+    b.add_argument("--hash", choices=("linear", "morton"), default="linear")
+    b.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
+    b.add_argument("--precision", choices=("float32", "float64"), default="float32")
+    b.add_argument("--repeats", type=int, default=3)
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv=None):
+    from .io import H5MDError
+    from .scene import SceneError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (SceneError, H5MDError) as e:
+        return _fail(str(e))
+    except FileExistsError as e:
+        return _fail(f"{e.filename or e}: output exists (use --overwrite to replace it)")
+    except RuntimeError as e:
+        if "backend 'cuda'" in str(e):
+            return _fail(str(e))
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,827 @@
+"""Trajectory files in the H5MD 1.1 layout (https://www.nongnu.org/h5md/h5md.html).
+
+One file holds one run::
+
+    /h5md                        version=[1, 1]; author/{name}; creator/{name, version}
+    /particles/<group>/box       dimension=3, boundary=[3 x 'periodic'|'none'],
+                                 particlesim_lo=(3,), particlesim_boundary=[3 x kind]
+    /particles/<group>/box/edges/{step, time, value (frames, 3)}    hi - lo
+    /particles/<group>/position/{step, time, value (frames, N, 3)}
+    /particles/<group>/velocity/{step, time, value (frames, N, 3)}
+    /particles/<group>/id/{step, time, value (frames, N) int64, fill value -1}
+    /particles/<group>/<extra>/{step, time, value (frames, N[, k])}
+    /observables/<name>/{step, time, value (frames,)}
+    /parameters/particlesim/scene_toml                              scene text
+
+N is the particle capacity. A frame with fewer live particles pads the remaining rows
+with the fill value (NaN for floats, -1 for ``id``); :meth:`Trajectory.frame` drops
+them again. All particle elements of a group are written at every frame and share one
+``step`` and one ``time`` dataset (HDF5 hard links, which H5MD allows), so a frame is a
+single index across them. Quantities are in the simulation's own units; no ``unit``
+attributes are written (see :class:`TrajectoryWriter`).
+
+The files open in MDAnalysis (fixed particle count only)::
+
+    u = MDAnalysis.Universe.empty(n_atoms, trajectory=True)
+    u.load_new(path, format="H5MD", convert_units=False)
+
+This module depends on numpy, h5py and the standard library only.
+"""
+import errno
+import os
+
+import h5py
+import numpy as np
+
+__all__ = ["H5MDError", "TrajectoryWriter", "Trajectory", "read_frame", "summarize"]
+
+H5MD_VERSION = np.array([1, 1])
+CREATOR = "particlesim"
+ID_FILL = -1
+_BOUNDARY_KINDS = ("periodic", "reflect", "open")
+_VECTOR_FIELDS = ("position", "velocity")
+_RESERVED = frozenset(("box", "id", "position", "velocity", "step", "time"))
+# Aim for chunks of about this many bytes: big enough to compress well, small enough
+# that re-compressing the partly filled chunk at each per-frame flush stays cheap.
+_CHUNK_BYTES = 64 * 1024
+_MAX_CHUNK_FRAMES = 64
+_SCALAR_CHUNK = 1024
+
+
+class H5MDError(Exception):
+    """Raised for a file that is missing, corrupt, or not a particlesim/H5MD trajectory.
+
+    The message names the file and the problem, e.g. ``"traj.h5: not an HDF5 file"``
+    or ``"traj.h5: missing group 'particles/all/position'"``.
+    """
+
+
+def _fill_for(dtype):
+    """The padding value for a dataset of ``dtype``: NaN, -1, 0 or False."""
+    dtype = np.dtype(dtype)
+    if dtype.kind == "f":
+        return np.nan
+    if dtype.kind == "i":
+        return -1
+    if dtype.kind == "u":
+        return 0
+    if dtype.kind == "b":
+        return False
+    raise TypeError(f"unsupported dtype {dtype} (need float, int, unsigned or bool)")
+
+
+def _h5md_boundary(kind):
+    # H5MD knows only 'periodic' and 'none'; reflecting and open walls are both 'none'.
+    return "periodic" if kind == "periodic" else "none"
+
+
+def _str_attr(value):
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+class TrajectoryWriter:
+    """Write a particle trajectory, frame by frame, as an H5MD 1.1 file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        File to write. Frames go to this path directly and the file is flushed after
+        every frame, so a run that is killed leaves every completed frame readable.
+    n_capacity : int
+        Particles per frame, the second axis of every ``value`` dataset (>= 1). Frames
+        with fewer live particles are padded; a frame with more grows the axis.
+    box_lo, box_hi : array_like, shape (3,)
+        Box corners, in length units. ``box/edges`` stores ``hi - lo`` (H5MD boxes
+        start at the origin); ``lo`` is kept in the box attribute ``particlesim_lo``.
+    boundary : sequence of 3 str
+        Per axis ``'periodic'``, ``'reflect'`` or ``'open'``. H5MD's ``boundary``
+        attribute gets ``'periodic'`` or ``'none'``; the original kinds are kept in
+        the box attribute ``particlesim_boundary``.
+    dtype : numpy float dtype, default float32
+        Storage type of position and velocity.
+    group : str, default "all"
+        Name of the particles group.
+    author : str
+        Written to ``h5md/author`` (attribute ``name``).
+    creator_version : str
+        Written to ``h5md/creator`` (attribute ``version``; ``name`` is "particlesim").
+    fields : tuple of str, default ("position", "velocity")
+        Vector elements created up front; must contain ``"position"`` and may
+        contain ``"velocity"``. Other per-particle data go through ``extra``.
+    scene_text : str, optional
+        Scene description (TOML), stored as ``parameters/particlesim/scene_toml``.
+    overwrite : bool, default False
+        Replace an existing file. Without it (and without ``append``) an existing
+        file raises :class:`FileExistsError` and is left untouched.
+    append : bool, default False
+        Continue an existing file written by this class after its last frame (for
+        restarts). Layout, dtype and fields are taken from the file; ``box_lo``,
+        ``box_hi`` and ``boundary`` may be omitted but must match if given. A missing
+        file is created as usual.
+    truncate_after_step : int, optional
+        With ``append``: first drop every frame (and observable sample) whose step is
+        greater than this, e.g. frames written after the checkpoint a run restarts
+        from.
+    compression : str or None, default "gzip"
+        HDF5 filter for all datasets (``None`` for none).
+    chunk_frames : int, optional
+        Frames per chunk; by default chosen so that a chunk is about 64 KiB.
+
+    Notes
+    -----
+    No ``unit`` attributes are written: particlesim works in reduced units, and
+    MDAnalysis's H5MD reader raises RuntimeError for any unit string it does not know
+    (even ``""``, and even with ``convert_units=False``), whereas without units it
+    loads the file as is when ``convert_units=False``.
+
+    ``box/edges`` is a time-dependent element (``value`` of shape (frames, 3)) rather
+    than a fixed (3,) dataset, because MDAnalysis reads ``box/edges/value[frame]``.
+    """
+
+    def __init__(self, path, *, n_capacity, box_lo=None, box_hi=None, boundary=None,
+                 dtype=np.float32, group="all", author="particlesim user",
+                 creator_version="0.1.0", fields=("position", "velocity"),
+                 scene_text=None, overwrite=False, append=False, truncate_after_step=None,
+                 compression="gzip", chunk_frames=None):
+        self.path = os.fspath(path)
+        if overwrite and append:
+            raise ValueError("overwrite and append are mutually exclusive")
+        if truncate_after_step is not None and not append:
+            raise ValueError("truncate_after_step needs append=True")
+        n_capacity = int(n_capacity)
+        if n_capacity < 1:
+            raise ValueError(f"n_capacity must be >= 1, got {n_capacity}")
+        if chunk_frames is not None and int(chunk_frames) < 1:
+            raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+        self._group_name = str(group)
+        self._compression = compression
+        self._chunk_frames = None if chunk_frames is None else int(chunk_frames)
+        self._file = None
+        # name -> value dataset of every per-particle element except the box
+        self._elements = {}
+        self._observables = {}
+        exists = os.path.exists(self.path)
+        if exists and not (overwrite or append):
+            raise FileExistsError(
+                errno.EEXIST,
+                "trajectory file exists (pass overwrite=True to replace it or "
+                "append=True to continue it)", self.path)
+        if append and exists:
+            self._open_append(n_capacity, box_lo, box_hi, boundary, scene_text,
+                              truncate_after_step)
+        else:
+            if box_lo is None or box_hi is None or boundary is None:
+                raise ValueError("box_lo, box_hi and boundary are required for a new file")
+            self._create(n_capacity, box_lo, box_hi, boundary, dtype, author,
+                         creator_version, fields, scene_text, overwrite)
+
+    # -- opening ------------------------------------------------------------------
+
+    @staticmethod
+    def _check_box(box_lo, box_hi, boundary):
+        lo = np.asarray(box_lo, dtype=np.float64).reshape(-1)
+        hi = np.asarray(box_hi, dtype=np.float64).reshape(-1)
+        if lo.shape != (3,) or hi.shape != (3,):
+            raise ValueError("box_lo and box_hi must have 3 components")
+        if not np.all(hi > lo):
+            raise ValueError(f"box_hi {hi} must exceed box_lo {lo} on every axis")
+        kinds = tuple(str(b) for b in boundary)
+        if len(kinds) != 3 or any(k not in _BOUNDARY_KINDS for k in kinds):
+            raise ValueError(f"boundary must be 3 of {_BOUNDARY_KINDS}, got {boundary!r}")
+        return lo, hi, kinds
+
+    def _create(self, n_capacity, box_lo, box_hi, boundary, dtype, author,
+                creator_version, fields, scene_text, overwrite):
+        lo, hi, kinds = self._check_box(box_lo, box_hi, boundary)
+        dtype = np.dtype(dtype)
+        if dtype.kind != "f":
+            raise ValueError(f"dtype must be a float type, got {dtype}")
+        fields = tuple(fields)
+        if "position" not in fields or any(f not in _VECTOR_FIELDS for f in fields):
+            raise ValueError(f"fields must contain 'position' and only {_VECTOR_FIELDS}, "
+                             f"got {fields!r}")
+        # 'w-' refuses to clobber a file created since the exists() check above.
+        self._file = f = h5py.File(self.path, "w" if overwrite else "w-")
+        try:
+            h5 = f.create_group("h5md")
+            h5.attrs["version"] = H5MD_VERSION
+            h5.create_group("author").attrs["name"] = str(author)
+            creator = h5.create_group("creator")
+            creator.attrs["name"] = CREATOR
+            creator.attrs["version"] = str(creator_version)
+            grp = f.create_group(f"particles/{self._group_name}")
+            box = grp.create_group("box")
+            box.attrs["dimension"] = 3
+            box.attrs["boundary"] = np.array([_h5md_boundary(k) for k in kinds], dtype="S8")
+            box.attrs["particlesim_boundary"] = np.array(kinds, dtype="S8")
+            box.attrs["particlesim_lo"] = lo
+            self._capacity = n_capacity
+            self._n_frames = 0
+            self._last_step = None
+            self._lo, self._edges = lo, hi - lo
+            # position owns the step/time datasets; every other element links to them.
+            pos = grp.create_group("position")
+            self._step = pos.create_dataset("step", **self._scalar_args(np.int64))
+            self._time = pos.create_dataset("time", **self._scalar_args(np.float64))
+            self._edges_ds = self._new_element(box, "edges", np.float64, (3,),
+                                               per_particle=False)
+            for name in fields:
+                self._elements[name] = self._new_element(grp, name, dtype, (3,))
+            self._elements["id"] = self._new_element(grp, "id", np.int64, ())
+            if scene_text is not None:
+                self._set_scene(scene_text)
+            f.flush()
+        except BaseException:
+            f.close()
+            raise
+
+    def _open_append(self, n_capacity, box_lo, box_hi, boundary, scene_text, truncate):
+        traj = Trajectory(self.path, group=self._group_name)  # validates the layout
+        try:
+            if traj.creator_name != CREATOR or "id" not in traj.field_names:
+                raise H5MDError(f"{self.path}: not written by particlesim "
+                                f"(creator {traj.creator_name!r}); cannot append")
+            n_keep = traj.n_frames
+            if truncate is not None:
+                n_keep = int(np.searchsorted(traj.steps, int(truncate), side="right"))
+            obs_keep = {}
+            for name in traj.observable_names:
+                steps = traj.observable(name)[0]
+                obs_keep[name] = (len(steps) if truncate is None else
+                                  int(np.searchsorted(steps, int(truncate), side="right")))
+            stored = (traj.box_lo, traj.box_hi, traj.boundary_kinds)
+        finally:
+            traj.close()
+        if box_lo is not None or box_hi is not None or boundary is not None:
+            lo, hi, kinds = self._check_box(
+                stored[0] if box_lo is None else box_lo,
+                stored[1] if box_hi is None else box_hi,
+                stored[2] if boundary is None else boundary)
+            if not (np.allclose(lo, stored[0]) and np.allclose(hi, stored[1])
+                    and kinds == stored[2]):
+                raise ValueError(f"{self.path}: box {lo}..{hi} {kinds} does not match the "
+                                 f"file's {stored[0]}..{stored[1]} {stored[2]}")
+        self._lo, self._edges = stored[0], stored[1] - stored[0]
+
+        self._file = f = h5py.File(self.path, "r+")
+        try:
+            grp = f[f"particles/{self._group_name}"]
+            self._step = grp["position/step"]
+            self._time = grp["position/time"]
+            self._edges_ds = grp["box/edges/value"]
+            for name, item in grp.items():
+                if name != "box" and isinstance(item, h5py.Group) and "value" in item:
+                    self._elements[name] = item["value"]
+            if "observables" in f:
+                for name, item in f["observables"].items():
+                    self._observables[name] = (item["step"], item["time"], item["value"])
+            # Drop frames past the restart point, and any half-written frame that a
+            # killed run left behind (values are resized before step is).
+            for ds in [self._step, self._time, self._edges_ds, *self._elements.values()]:
+                ds.resize(n_keep, axis=0)
+            for name, dsets in self._observables.items():
+                for ds in dsets:
+                    ds.resize(obs_keep[name], axis=0)
+            self._n_frames = n_keep
+            self._last_step = int(self._step[n_keep - 1]) if n_keep else None
+            self._capacity = self._elements["position"].shape[1]
+            if n_capacity > self._capacity:
+                self._grow(n_capacity)
+            if scene_text is not None:
+                self._set_scene(scene_text)
+            f.flush()
+        except BaseException:
+            f.close()
+            raise
+
+    def _set_scene(self, text):
+        params = self._file.require_group("parameters/particlesim")
+        if "scene_toml" in params:
+            del params["scene_toml"]
+        params.create_dataset("scene_toml", data=str(text), dtype=h5py.string_dtype())
+
+    # -- dataset helpers ----------------------------------------------------------
+
+    def _filters(self):
+        if self._compression is None:
+            return {}
+        return {"compression": self._compression, "shuffle": True}
+
+    def _scalar_args(self, dtype):
+        return dict(shape=(0,), maxshape=(None,), dtype=dtype,
+                    chunks=(_SCALAR_CHUNK,), **self._filters())
+
+    def _new_element(self, parent, name, dtype, trail, per_particle=True):
+        """Create ``parent/name/{step,time,value}`` with ``n_frames`` fill-valued frames.
+
+        ``value`` has shape (frames, capacity, *trail) (or (frames, *trail) when not
+        ``per_particle``), is resizable along the frame and particle axes, and links
+        ``step``/``time`` to the shared datasets so that frames stay aligned.
+        """
+        dtype = np.dtype(dtype)
+        inner = ((self._capacity,) if per_particle else ()) + tuple(trail)
+        row_bytes = dtype.itemsize * int(np.prod(trail, dtype=np.int64))
+        frame_bytes = row_bytes * (self._capacity if per_particle else 1)
+        cf = self._chunk_frames or int(np.clip(_CHUNK_BYTES // frame_bytes, 1,
+                                               _MAX_CHUNK_FRAMES))
+        if per_particle:
+            rows = int(min(self._capacity, max(1, _CHUNK_BYTES // (cf * row_bytes))))
+            chunks = (cf, rows) + tuple(trail)
+        else:
+            chunks = (cf,) + tuple(trail)
+        el = parent.require_group(name)  # position already holds the shared step/time
+        value = el.create_dataset(
+            "value", shape=(self._n_frames,) + inner,
+            maxshape=(None,) * (2 if per_particle else 1) + tuple(trail),
+            dtype=dtype, chunks=chunks, fillvalue=_fill_for(dtype), **self._filters())
+        if "step" not in el:
+            el["step"] = self._step  # hard links
+            el["time"] = self._time
+        return value
+
+    def _grow(self, n):
+        # Grow by half again at least, so that a slowly rising count resizes rarely.
+        new = max(int(n), self._capacity + self._capacity // 2)
+        for ds in self._elements.values():
+            ds.resize(new, axis=1)  # new rows read as the fill value
+        self._capacity = new
+
+    # -- writing ------------------------------------------------------------------
+
+    @property
+    def n_frames(self):
+        """Number of frames written so far (including those already in an appended file)."""
+        return self._n_frames
+
+    @property
+    def n_capacity(self):
+        """Current length of the particle axis (grows when a frame needs more)."""
+        return self._capacity
+
+    def _check_rows(self, name, arr, n, trail=None):
+        arr = np.asarray(arr)
+        if arr.ndim == 0 or arr.shape[0] < n:
+            raise ValueError(f"{name}: need at least {n} rows, got shape {arr.shape}")
+        if trail is not None and arr.shape[1:] != trail:
+            raise ValueError(f"{name}: expected shape (n, {', '.join(map(str, trail))})"
+                             f", got {arr.shape}")
+        return arr[:n]
+
+    def write_frame(self, step, time, *, position, velocity=None, ids=None, count=None,
+                    observables=None, extra=None):
+        """Append one frame.
+
+        Parameters
+        ----------
+        step : int
+            Integration step; must increase from frame to frame.
+        time : float
+            Simulation time.
+        position : array_like, shape (n, 3)
+            Positions (length units). Only the first ``n`` rows are written.
+        velocity : array_like, shape (n, 3), optional
+            Velocities (length/time); requires ``"velocity"`` in ``fields``. Missing
+            velocities are stored as NaN.
+        ids : array_like of int, shape (n,), optional
+            Non-negative particle ids; default ``arange(n)``.
+        count : int, optional
+            Number of live particles ``n``; default ``len(position)``. Lets the caller
+            pass capacity-sized arrays whose first ``count`` rows are live.
+        observables : dict of str to float, optional
+            Scalars written to ``/observables/<name>/{step,time,value}`` (value shape
+            (samples,)). MDAnalysis indexes observables by frame number, so give every
+            observable at every frame if the file is meant for it.
+        extra : dict of str to array_like, optional
+            Per-particle arrays of shape (n,) or (n, k), e.g. ``"color"``,
+            ``"orientation"``, written as ``particles/<group>/<name>`` and padded like
+            position. The dtype and k of the first occurrence are kept; frames
+            without an element read as its fill value.
+        """
+        if self._file is None:
+            raise ValueError(f"{self.path}: writer is closed")
+        step, time = int(step), float(time)
+        if self._last_step is not None and step <= self._last_step:
+            raise ValueError(f"step {step} does not follow the last written step "
+                             f"{self._last_step} (steps must increase)")
+        position = np.asarray(position)
+        if position.ndim != 2:
+            raise ValueError(f"position: expected shape (n, 3), got {position.shape}")
+        n = position.shape[0] if count is None else int(count)
+        if n < 0:
+            raise ValueError(f"count must be >= 0, got {n}")
+        data = {"position": self._check_rows("position", position, n, (3,))}
+        if velocity is not None:
+            if "velocity" not in self._elements:
+                raise ValueError("velocity given but the file has no 'velocity' field "
+                                 "(pass fields=('position', 'velocity'))")
+            data["velocity"] = self._check_rows("velocity", velocity, n, (3,))
+        if ids is None:
+            data["id"] = np.arange(n, dtype=np.int64)
+        else:
+            data["id"] = self._check_rows("ids", ids, n, ()).astype(np.int64)
+            if n and data["id"].min() < 0:
+                raise ValueError("ids must be >= 0 (-1 marks padding rows)")
+        new_extra = {}
+        for name, arr in (extra or {}).items():
+            if name in _RESERVED or not name or "/" in name:
+                raise ValueError(f"invalid extra field name {name!r}")
+            arr = np.asarray(arr)
+            if arr.ndim not in (1, 2):
+                raise ValueError(f"extra {name!r}: expected shape (n,) or (n, k), "
+                                 f"got {arr.shape}")
+            if name in self._elements:
+                ds = self._elements[name]
+                arr = self._check_rows(name, arr, n, ds.shape[2:])
+            else:
+                arr = self._check_rows(name, arr, n)
+                _fill_for(arr.dtype)  # reject unsupported dtypes before writing
+                new_extra[name] = arr
+            data[name] = arr
+        obs = {}
+        for name, v in (observables or {}).items():
+            if not name or "/" in name:
+                raise ValueError(f"invalid observable name {name!r}")
+            obs[name] = float(v)
+
+        # Everything is validated: write. Values first and step last, so that a run
+        # killed mid-frame leaves a step array that counts only complete frames.
+        if n > self._capacity:
+            self._grow(n)
+        grp = self._file[f"particles/{self._group_name}"]
+        for name, arr in new_extra.items():
+            self._elements[name] = self._new_element(grp, name, arr.dtype, arr.shape[1:])
+        k = self._n_frames
+        for name, ds in self._elements.items():
+            # Write whole padded rows: after a truncating append, resized frames may
+            # otherwise keep stale contents.
+            row = np.full(ds.shape[1:], _fill_for(ds.dtype), dtype=ds.dtype)
+            if name in data:
+                row[:n] = data[name]
+            ds.resize(k + 1, axis=0)
+            ds[k] = row
+        self._edges_ds.resize(k + 1, axis=0)
+        self._edges_ds[k] = self._edges
+        for name, value in obs.items():
+            if name not in self._observables:
+                og = self._file.require_group("observables").create_group(name)
+                self._observables[name] = (
+                    og.create_dataset("step", **self._scalar_args(np.int64)),
+                    og.create_dataset("time", **self._scalar_args(np.float64)),
+                    og.create_dataset("value", **self._scalar_args(np.float64)))
+            for ds, v in zip(reversed(self._observables[name]), (value, time, step)):
+                j = ds.shape[0]
+                ds.resize(j + 1, axis=0)
+                ds[j] = v
+        self._time.resize(k + 1, axis=0)
+        self._time[k] = time
+        self._step.resize(k + 1, axis=0)
+        self._step[k] = step
+        self._n_frames = k + 1
+        self._last_step = step
+        self._file.flush()
+
+    def close(self):
+        """Flush and close the file (idempotent)."""
+        if self._file is not None:
+            try:
+                self._file.close()
+            finally:
+                self._file = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+class Trajectory:
+    """Read-only view of an H5MD trajectory (written by particlesim or another H5MD writer).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    group : str, optional
+        Particles group to read; default the first one (as MDAnalysis does).
+
+    Raises
+    ------
+    H5MDError
+        If the file is missing, is not HDF5, or lacks the ``h5md`` group, a particles
+        group, its ``box`` or its ``position`` element.
+
+    Attributes
+    ----------
+    path : str
+    group : str
+        Name of the particles group read.
+    creator_name, creator_version : str or None
+        From ``h5md/creator``.
+    """
+
+    def __init__(self, path, group=None):
+        self.path = os.fspath(path)
+        if not os.path.exists(self.path):
+            raise H5MDError(f"{self.path}: file not found")
+        if not os.path.isfile(self.path):
+            raise H5MDError(f"{self.path}: not a file")
+        try:
+            is_hdf5 = h5py.is_hdf5(self.path)
+        except OSError as e:
+            raise H5MDError(f"{self.path}: cannot read ({e})") from e
+        if not is_hdf5:
+            raise H5MDError(f"{self.path}: not an HDF5 file")
+        try:
+            self._file = h5py.File(self.path, "r")
+        except OSError as e:
+            raise H5MDError(f"{self.path}: corrupt or unreadable HDF5 file ({e})") from e
+        try:
+            self._validate(group)
+        except BaseException:
+            self._file.close()
+            raise
+
+    def _missing(self, what):
+        return H5MDError(f"{self.path}: missing group '{what}'")
+
+    def _validate(self, group):
+        f = self._file
+        if not isinstance(f.get("h5md"), h5py.Group):
+            raise H5MDError(f"{self.path}: missing group 'h5md' (not an H5MD file)")
+        creator = f["h5md"].get("creator")
+        attrs = creator.attrs if isinstance(creator, h5py.Group) else {}
+        self.creator_name = _str_attr(attrs["name"]) if "name" in attrs else None
+        self.creator_version = _str_attr(attrs["version"]) if "version" in attrs else None
+        particles = f.get("particles")
+        if not isinstance(particles, h5py.Group) or len(particles) == 0:
+            raise self._missing("particles")
+        self.group = next(iter(particles)) if group is None else str(group)
+        prefix = f"particles/{self.group}"
+        self._grp = particles.get(self.group)
+        if not isinstance(self._grp, h5py.Group):
+            raise self._missing(prefix)
+        if not isinstance(self._grp.get("box"), h5py.Group):
+            raise self._missing(f"{prefix}/box")
+        pos = self._grp.get("position")
+        if not isinstance(pos, h5py.Group):
+            raise self._missing(f"{prefix}/position")
+        for part in ("value", "step", "time"):
+            if not isinstance(pos.get(part), h5py.Dataset):
+                raise H5MDError(f"{self.path}: missing dataset '{prefix}/position/{part}'")
+        try:
+            self._steps = self._series(pos, "step")
+            self._times = self._series(pos, "time")
+            # The shortest of these counts the complete frames (see write_frame).
+            self._n = min(len(self._steps), len(self._times), pos["value"].shape[0])
+            self._steps, self._times = self._steps[:self._n], self._times[:self._n]
+            self._read_box()
+        except (OSError, KeyError, ValueError, TypeError) as e:
+            raise H5MDError(f"{self.path}: unreadable trajectory data ({e})") from e
+        # Elements sampled at other steps than position map frames by step number.
+        self._frame_map = {}
+
+    @staticmethod
+    def _series(element, name, n=None):
+        """An element's ``step`` or ``time`` as an array (H5MD also allows a scalar
+        interval with an ``offset`` attribute)."""
+        ds = element[name]
+        if ds.shape == ():
+            n = element["value"].shape[0] if n is None else n
+            return ds.attrs.get("offset", 0) + ds[()] * np.arange(n)
+        return ds[()]
+
+    def _read_box(self):
+        box = self._grp["box"]
+        dim = int(box.attrs.get("dimension", 3))
+        if dim != 3:
+            raise H5MDError(f"{self.path}: box dimension {dim}, expected 3")
+        self.boundary = tuple(_str_attr(b) for b in box.attrs.get("boundary",
+                                                                  ["none"] * 3))
+        kinds = box.attrs.get("particlesim_boundary")
+        self.boundary_kinds = (tuple(_str_attr(b) for b in kinds) if kinds is not None
+                               else None)
+        self.box_lo = np.asarray(box.attrs.get("particlesim_lo", np.zeros(3)),
+                                 dtype=np.float64)
+        edges = box.get("edges")
+        if isinstance(edges, h5py.Group):
+            value = edges["value"]
+            edges = value[0] if value.shape[0] else np.full(3, np.nan)
+        elif isinstance(edges, h5py.Dataset):
+            edges = edges[()]
+        else:
+            edges = np.full(3, np.nan)
+        edges = np.asarray(edges, dtype=np.float64)
+        if edges.ndim == 2:  # triclinic: edge vectors as rows; keep the diagonal
+            edges = np.diag(edges)
+        self.box_hi = self.box_lo + edges
+
+    # -- metadata -------------------------------------------------------------------
+
+    @property
+    def n_frames(self):
+        """Number of complete frames."""
+        return self._n
+
+    def __len__(self):
+        return self._n
+
+    @property
+    def steps(self):
+        """Integration step of each frame, int array of shape (n_frames,)."""
+        return self._steps.copy()
+
+    @property
+    def times(self):
+        """Simulation time of each frame, float array of shape (n_frames,)."""
+        return self._times.copy()
+
+    @property
+    def field_names(self):
+        """Per-particle elements of the group (``position`` first), excluding ``box``."""
+        names = [n for n, item in self._grp.items() if n != "box" and (
+            isinstance(item, h5py.Dataset)
+            or (isinstance(item, h5py.Group) and "value" in item))]
+        return sorted(names, key=lambda n: (n != "position", n != "velocity", n))
+
+    @property
+    def observable_names(self):
+        """Names under ``/observables``, sorted."""
+        obs = self._file.get("observables")
+        return sorted(obs) if isinstance(obs, h5py.Group) else []
+
+    @property
+    def scene_text(self):
+        """The scene TOML stored with the run, or None."""
+        ds = self._file.get("parameters/particlesim/scene_toml")
+        if not isinstance(ds, h5py.Dataset):
+            return None
+        return _str_attr(ds[()])
+
+    # -- data -----------------------------------------------------------------------
+
+    def _index(self, name, k):
+        """Row of element ``name``'s value for frame ``k``, or None if not sampled."""
+        if name not in self._frame_map:
+            el = self._grp[name]
+            if "step" in el and el["step"] != self._grp["position/step"]:
+                self._frame_map[name] = self._series(el, "step")
+            else:
+                self._frame_map[name] = None
+        steps = self._frame_map[name]
+        if steps is None:
+            return k if k < self._grp[name]["value"].shape[0] else None
+        j = int(np.searchsorted(steps, self._steps[k]))
+        return j if j < len(steps) and steps[j] == self._steps[k] else None
+
+    def _read_element(self, name, k):
+        item = self._grp[name]
+        if isinstance(item, h5py.Dataset):  # time-independent element
+            return item[()]
+        j = self._index(name, k)
+        if j is None:
+            return None
+        return item["value"][j]
+
+    def frame(self, k, fields=None):
+        """Data of frame ``k`` with padding rows removed.
+
+        Parameters
+        ----------
+        k : int
+            Frame index; negative counts from the end (-1 = last).
+        fields : sequence of str or "all", optional
+            Elements to read. Default: those of ``position``, ``velocity`` and ``id``
+            that the file has. Names must be in :attr:`field_names`.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``position``/``velocity`` of shape (n, 3), ``id`` of shape (n,), extras of
+            shape (n,) or (n, k), where n is the frame's live particle count (rows
+            whose ``id`` equals the id fill value, -1, are dropped).
+        """
+        n = self._n
+        if not -n <= k < n:
+            raise IndexError(f"frame {k} out of range for {n} frames")
+        k = k % n
+        available = self.field_names
+        if fields is None:
+            fields = [f for f in ("position", "velocity", "id") if f in available]
+        elif isinstance(fields, str) and fields == "all":
+            fields = available
+        else:
+            fields = [fields] if isinstance(fields, str) else list(fields)
+            unknown = [f for f in fields if f not in available]
+            if unknown:
+                raise KeyError(f"{self.path}: no field(s) {unknown}; available: "
+                               f"{available}")
+        try:
+            live = None
+            if "id" in available:
+                ids = self._read_element("id", k)
+                if ids is not None:
+                    fill = self._grp["id/value"].fillvalue
+                    live = ids != fill
+            out = {}
+            for name in fields:
+                arr = self._read_element(name, k)
+                if arr is None:
+                    continue  # element not sampled at this frame's step
+                if live is not None and arr.ndim and arr.shape[0] == live.shape[0]:
+                    arr = arr[live]
+                out[name] = arr
+        except OSError as e:
+            raise H5MDError(f"{self.path}: cannot read frame {k} ({e})") from e
+        return out
+
+    def n_live(self, k):
+        """Number of live (non-padding) particles in frame ``k``."""
+        if "id" in self.field_names:
+            return len(self.frame(k, ("id",))["id"])
+        return self._grp["position/value"].shape[1]
+
+    def observable(self, name):
+        """Samples of observable ``name``.
+
+        Returns
+        -------
+        steps : int ndarray, shape (m,)
+        times : float ndarray, shape (m,)
+        values : ndarray, shape (m,) (or (m, ...) for non-scalar observables)
+        """
+        obs = self._file.get(f"observables/{name}")
+        if not isinstance(obs, h5py.Group) or "value" not in obs:
+            raise KeyError(f"{self.path}: no observable {name!r}; available: "
+                           f"{self.observable_names}")
+        try:
+            values = obs["value"][()]
+            steps = self._series(obs, "step", len(values))
+            times = self._series(obs, "time", len(values))
+        except OSError as e:
+            raise H5MDError(f"{self.path}: cannot read observable {name!r} ({e})") from e
+        m = min(len(steps), len(times), len(values))
+        return steps[:m], times[:m], values[:m]
+
+    def close(self):
+        """Close the file (idempotent)."""
+        self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def read_frame(path, k=-1, fields=None):
+    """Open ``path``, return :meth:`Trajectory.frame` ``(k, fields)`` and close it."""
+    with Trajectory(path) as traj:
+        return traj.frame(k, fields)
+
+
+def _fmt(x):
+    return f"{x:.6g}" if isinstance(x, (float, np.floating)) else str(x)
+
+
+def summarize(path):
+    """A multi-line human-readable summary of a trajectory file.
+
+    Lists frames, step and time ranges, live particle counts in the first and last
+    frame, the box, the fields and each observable with its first and last value.
+    """
+    with Trajectory(path) as t:
+        creator = " ".join(x for x in (t.creator_name, t.creator_version) if x)
+        lines = [f"{t.path}: H5MD trajectory, particles group '{t.group}'"
+                 + (f", written by {creator}" if creator else "")]
+        if t.n_frames:
+            s, tm = t.steps, t.times
+            lines.append(f"frames: {t.n_frames}, steps {s[0]}..{s[-1]}, "
+                         f"time {_fmt(tm[0])}..{_fmt(tm[-1])}")
+            lines.append(f"particles: {t.n_live(0)} in first frame, "
+                         f"{t.n_live(-1)} in last (capacity "
+                         f"{t._grp['position/value'].shape[1]})")
+        else:
+            lines.append("frames: 0")
+        kinds = t.boundary_kinds or t.boundary
+        lines.append("box: lo (" + ", ".join(map(_fmt, t.box_lo)) + ") hi ("
+                     + ", ".join(map(_fmt, t.box_hi)) + "), boundary "
+                     + "/".join(kinds))
+        lines.append("fields: " + ", ".join(t.field_names))
+        names = t.observable_names
+        if names:
+            lines.append("observables:")
+            for name in names:
+                _, _, v = t.observable(name)
+                if len(v):
+                    lines.append(f"  {name}: {len(v)} samples, first {_fmt(v[0])}, "
+                                 f"last {_fmt(v[-1])}")
+                else:
+                    lines.append(f"  {name}: 0 samples")
+        else:
+            lines.append("observables: none")
+        scene = t.scene_text
+        lines.append(f"scene: {len(scene.splitlines())} lines of TOML" if scene
+                     else "scene: none")
+    return "\n".join(lines)

@@ -1,0 +1,66 @@
+"""Discrete-element sphere contacts: the force terms of the CUDA particles sample, in physical units.
+
+For a pair closer than ``D = r_k + r_j``, with ``r = x_j - x_k``, ``d = |r|``, ``n = r/d``,
+``v_rel = v_j - v_k`` and ``v_t = v_rel - (v_rel . n) n``, the force on ``k`` is::
+
+    F = -k_n (D - d) n + eta v_rel + k_t v_t + k_att r
+
+(newtons if lengths are metres, masses kilograms, times seconds). ``eta`` is the given
+damping coefficient plus ``2 zeta sqrt(m_eff k_n)`` where ``zeta`` comes from a requested
+restitution (``m_eff`` per pair, so polydisperse masses get the right restitution).
+
+Model parameters ``mp`` (real array): ``[k_n, eta, zeta, k_t, k_att]``.
+Neighbour data: ``data = (pos, vel, radius, inv_mass)`` in the grid's iteration order.
+"""
+from ..backend.registry import device, kernel
+
+
+@device
+def dem_init(k, data, mp):
+    z = real(0.0)  # noqa: F821
+    return (z, z, z)
+
+
+@device
+def dem_term(acc, k, j, rx, ry, rz, r2, data, mp):
+    rad = data[2]
+    dd = rad[k] + rad[j]
+    if r2 >= dd * dd:
+        return acc
+    d = math.sqrt(r2)  # noqa: F821
+    if d > real(0.0):  # noqa: F821
+        nx = rx / d
+        ny = ry / d
+        nz = rz / d
+    else:
+        # coincident centres: a fixed, antisymmetric normal (by index order) separates
+        # the pair deterministically instead of dividing by zero
+        nx = real(1.0) if j > k else real(-1.0)  # noqa: F821
+        ny = real(0.0)  # noqa: F821
+        nz = real(0.0)  # noqa: F821
+    vel = data[1]
+    vx = vel[0, j] - vel[0, k]
+    vy = vel[1, j] - vel[1, k]
+    vz = vel[2, j] - vel[2, k]
+    vn = vx * nx + vy * ny + vz * nz
+    tx = vx - vn * nx
+    ty = vy - vn * ny
+    tz = vz - vn * nz
+    inv_m = data[3]
+    m_eff = real(1.0) / (inv_m[k] + inv_m[j])  # noqa: F821
+    eta = mp[1] + mp[2] * real(2.0) * math.sqrt(m_eff * mp[0])  # noqa: F821
+    spring = -mp[0] * (dd - d)
+    fx = spring * nx + eta * vx + mp[3] * tx + mp[4] * rx
+    fy = spring * ny + eta * vy + mp[3] * ty + mp[4] * ry
+    fz = spring * nz + eta * vz + mp[3] * tz + mp[4] * rz
+    return (acc[0] + fx, acc[1] + fy, acc[2] + fz)
+
+
+@kernel
+def k_pair_force(i, gp, gi, grid, order, data, mp, force):
+    """force[:, owner(i)] = sum of pair_term over entry i's neighbours (a 3-vector model)."""
+    acc = neighbour_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+    o = grid_owner(order, i)  # noqa: F821
+    force[0, o] = acc[0]
+    force[1, o] = acc[1]
+    force[2, o] = acc[2]

@@ -1,0 +1,55 @@
+"""Deterministic reductions: one thread per tile writes a partial, the host adds the partials.
+
+Float atomics would make sums depend on thread timing; fixed tiles summed in a fixed
+order give the same bits on every run and thread count.
+"""
+from ..backend.registry import kernel
+
+
+@kernel
+def k_tile_kinetic(i, vel, inv_mass, n, tile, out):
+    """out[i] = sum over tile i of |v|^2 / (2 inv_mass) (kinetic energy, joules)."""
+    s = real(0.0)  # noqa: F821
+    b = i * tile
+    e = min(b + tile, n)
+    for k in range(b, e):
+        v2 = vel[0, k] * vel[0, k] + vel[1, k] * vel[1, k] + vel[2, k] * vel[2, k]
+        s += real(0.5) * v2 / inv_mass[k]  # noqa: F821
+    out[i] = s
+
+
+@kernel
+def k_tile_momentum(i, vel, inv_mass, n, tile, out):
+    """out[:, i] = sum over tile i of m v."""
+    sx = real(0.0)  # noqa: F821
+    sy = real(0.0)  # noqa: F821
+    sz = real(0.0)  # noqa: F821
+    b = i * tile
+    e = min(b + tile, n)
+    for k in range(b, e):
+        m = real(1.0) / inv_mass[k]  # noqa: F821
+        sx += m * vel[0, k]
+        sy += m * vel[1, k]
+        sz += m * vel[2, k]
+    out[0, i] = sx
+    out[1, i] = sy
+    out[2, i] = sz
+
+
+@kernel
+def k_tile_first_nonfinite(i, pos, vel, n, tile, out):
+    """out[i] = first particle index in tile i with a NaN/Inf position or velocity, else -1."""
+    out[i] = -1
+    b = i * tile
+    e = min(b + tile, n)
+    for k in range(b, e):
+        bad = False
+        for a in range(3):
+            x = pos[a, k]
+            v = vel[a, k]
+            # x - x is NaN for both NaN and +-Inf
+            if not (x - x == real(0.0)) or not (v - v == real(0.0)):  # noqa: F821
+                bad = True
+        if bad:
+            out[i] = k
+            return

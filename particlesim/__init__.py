@@ -9,4 +9,4 @@ The main entry points::
 __version__ = "0.1.0"
 
 from .scene import Scene, SceneError, builtin_scenes, load_scene  # noqa: E402,F401
-from .simulation import Simulation, SimulationError, TimeStepWarning  # noqa: E402,F401
+from .simulation import Simulation, SimulationError, TimeStepWarning, make_simulation  # noqa: E402,F401

@@ -40,7 +40,7 @@ def _fail(msg):
 
 def cmd_run(a):
     from .scene import load_scene
-    from .simulation import Simulation, SimulationError
+    from .simulation import SimulationError, make_simulation
 
     scene = load_scene(a.scene, a.set or ())
     steps = a.steps if a.steps is not None else scene["scene"]["steps"]
@@ -49,7 +49,7 @@ def cmd_run(a):
     if out and os.path.exists(out) and not a.overwrite:
         return _fail(f"{out}: output exists (use --overwrite to replace it)")
     t0 = time.perf_counter()
-    sim = Simulation(scene, backend=a.backend, precision=a.precision)
+    sim = make_simulation(scene, backend=a.backend, precision=a.precision)
     writer = sim.open_writer(out, overwrite=a.overwrite) if out else None
     ke0 = sim.kinetic_energy()
     t1 = time.perf_counter()

@@ -143,6 +143,7 @@ def string_list(v):
 SCHEMA = {
     "scene": {
         "name": (string, "unnamed"),
+        "model": (string, "dem"),
         "description": (string, ""),
         "dt": (positive, 1e-3),
         "steps": (integer(0), 1000),
@@ -308,6 +309,13 @@ def validate(raw, source="<scene>", text=""):
 
 def _cross_checks(sc):
     src = sc.source
+    from . import models  # noqa: F401  (registers the model names)
+    from .simulation import MODELS
+    if sc["scene"]["model"] not in MODELS:
+        try:
+            choice(*sorted(MODELS))(sc["scene"]["model"])
+        except ValueError as e:
+            raise SceneError(src, "scene", "model", str(e)) from None
     box, p, c = sc["box"], sc["particles"], sc["collisions"]
     if np.any(box["hi"] <= box["lo"]):
         raise SceneError(src, "box", "hi", f"must exceed lo on every axis (lo={box['lo'].tolist()}, "

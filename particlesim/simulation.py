@@ -64,8 +64,32 @@ def initial_particles(scene):
     return pos, vel, np.full(n, r), np.full(n, m), ids
 
 
+#: scene ``[scene] model`` name -> Simulation class; models register themselves
+MODELS = {}
+
+
+def register_model(name):
+    """Class decorator: ``[scene] model = name`` runs this Simulation subclass."""
+    def deco(cls):
+        MODELS[name] = cls
+        return cls
+    return deco
+
+
+def make_simulation(scene, backend="cpu", precision=None, **kw):
+    """Build the Simulation subclass the scene's ``[scene] model`` names (default 'dem')."""
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene)
+    from . import models  # noqa: F401  (registers the model classes)
+    return MODELS[scene["scene"]["model"]](scene, backend=backend, precision=precision, **kw)
+
+
+@register_model("dem")
 class Simulation:
-    """Run a :class:`~particlesim.scene.Scene` on a backend.
+    """Run a :class:`~particlesim.scene.Scene` on a backend (the DEM/free-particle model).
+
+    Other models subclass this and override :meth:`_step_once`, :meth:`observables`
+    and the composition hooks; the state, grid, reductions, checks and output are shared.
 
     Parameters
     ----------
@@ -177,17 +201,20 @@ class Simulation:
             self.ks.launch(kernel, st.n, st["pos"], st["vel"], st["force"], st["inv_mass"],
                            st["radius"], self.ip, self.bc)
 
+    def _step_once(self):
+        if self.integrator == "velocity-verlet":
+            self._integrate("k_verlet_drift")
+            self.compute_forces()
+            self._integrate("k_verlet_kick")
+        else:
+            self.compute_forces()
+            self._integrate(_INTEGRATOR_KERNELS[self.integrator])
+
     def step(self, nsteps=1):
         """Advance ``nsteps`` time steps."""
         check = self.scene["scene"]["check_every"]
         for _ in range(nsteps):
-            if self.integrator == "velocity-verlet":
-                self._integrate("k_verlet_drift")
-                self.compute_forces()
-                self._integrate("k_verlet_kick")
-            else:
-                self.compute_forces()
-                self._integrate(_INTEGRATOR_KERNELS[self.integrator])
+            self._step_once()
             self.step_count += 1
             self.time = self.step_count * self.dt
             if self.step_count % check == 0:

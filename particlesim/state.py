@@ -19,6 +19,14 @@ ATTRIBUTES = {
 }
 
 
+def register_attribute(name, components, kind="real"):
+    """Declare a per-particle attribute a model can allocate (``kind``: 'real' or a NumPy int dtype)."""
+    prev = ATTRIBUTES.get(name)
+    if prev is not None and prev != (components, kind):
+        raise ValueError(f"attribute {name!r} already registered as {prev}")
+    ATTRIBUTES[name] = (components, kind)
+
+
 class ParticleState:
     """Live particles on one backend.
 
@@ -57,7 +65,7 @@ class ParticleState:
             new = self.be.zeros(shape, dt)
             old = self.arrays.get(name)
             if old is not None and self.n:
-                self.be.copy_into(new, old, self.n)
+                self._put(old, new, 0, self.n)
             self.arrays[name] = new
         self.capacity = capacity
 
@@ -78,6 +86,63 @@ class ParticleState:
             else:
                 full[:n] = a
             self.arrays[name] = self.be.asarray(full)
+
+    def _kernels(self):
+        if getattr(self, "_ks", None) is None:
+            self._ks = self.be.kernel_set(self.dtype.name)
+        return self._ks
+
+    def _put(self, src, dst, offset, m):
+        """dst[..., offset:offset+m] = src[..., :m] on the device."""
+        self._kernels().launch("k_put_vec" if src.ndim == 2 else "k_put_scalar", m, src, dst, offset)
+
+    def compact(self, flags):
+        """Keep the live particles whose ``flags[k] != 0``, in order (stable); returns the new count.
+
+        ``flags``: backend int array of at least ``n`` entries. Deaths, migration (flag the
+        particles that stay) and anything else that removes particles go through here.
+        """
+        n = self.n
+        if n == 0:
+            return 0
+        ks = self._kernels()
+        tile = max(64, -(-n // 256))
+        nt = -(-n // tile)
+        offsets = self.be.zeros(nt + 1, np.int64)
+        ks.launch("k_tile_count_flags", nt, flags, n, tile, offsets)
+        ks.launch("k_scan_exclusive", 1, offsets, nt)
+        kept = int(self.be.to_host(offsets[nt:nt + 1])[0])
+        if kept == n:
+            return n
+        src = self.be.empty(max(kept, 1), np.int64)
+        ks.launch("k_tile_compact_index", nt, flags, n, tile, offsets, src)
+        for name in self.names:
+            a = self.arrays[name]
+            dst = self.be.zeros(a.shape, a.dtype)
+            ks.launch("k_gather_vec" if a.ndim == 2 else "k_gather_scalar", kept, src, a, dst)
+            self.arrays[name] = dst
+        self.n = kept
+        return kept
+
+    def append(self, **host_arrays):
+        """Append particles given as host arrays (``pos=(m, 3)``, ``id=(m,)`` ...); grows capacity
+        by doubling. Attributes not given are zero for the new particles."""
+        m = len(next(iter(host_arrays.values())))
+        if m == 0:
+            return self.n
+        n0 = self.n
+        if n0 + m > self.capacity:
+            self.grow(max(2 * self.capacity, n0 + m))
+        for name in self.names:
+            a = self.arrays[name]
+            shape, dt = self._shape_dtype(name, m)
+            block = np.zeros(shape, dt)
+            if name in host_arrays:
+                v = np.asarray(host_arrays[name])
+                block[...] = v.T if len(shape) == 2 else v
+            self._put(self.be.asarray(block), a, n0, m)
+        self.n = n0 + m
+        return self.n
 
     def to_host(self, names=None):
         """dict name -> NumPy copy of the live particles; vectors as ``(n, 3)``."""

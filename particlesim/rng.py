@@ -1,37 +1,48 @@
-"""Counter-based random numbers: a value is a pure function of (seed, id, purpose, step).
+"""Host-side counter-based random numbers: the kernels' own functions applied to NumPy arrays.
 
-No generator state is carried, so the same particle gets the same numbers whatever
-backend, thread count or MPI rank draws them. The mixer is SplitMix64's finaliser
-applied to a combination of the counters.
+:mod:`particlesim.kernels.random` is written so that its source runs unchanged on NumPy
+int64 arrays; this module calls it that way, so host draws (initial lattice jitter,
+random starts) are bit-identical to what a kernel would draw for the same counters.
 """
+import types as _types
+
 import numpy as np
 
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
-_G = np.uint64(0x9E3779B97F4A7C15)
+from .kernels import random as _kr
 
-#: purpose codes: independent streams for independent uses
+#: purpose codes: independent streams for independent uses (kernels use the same numbers)
 JITTER = 1
 VELOCITY = 2
 POSITION = 3
 
 
-def _mix(z):
-    z = (z ^ (z >> np.uint64(30))) * _M1
-    z = (z ^ (z >> np.uint64(27))) * _M2
-    return z ^ (z >> np.uint64(31))
+class _HostReal:
+    """``real(x)`` for the host: float64 arrays."""
+
+    def __call__(self, x):
+        return np.asarray(x, dtype=np.float64)
 
 
-def hash64(seed, ids, purpose, step=0):
-    """uint64 hash of the counters; ``ids`` may be an array."""
-    with np.errstate(over="ignore"):
-        ids = np.asarray(ids, dtype=np.uint64)
-        z = _mix(np.uint64(seed) * _G + np.uint64(purpose))
-        z = _mix(z ^ (np.uint64(step) * _G))
-        return _mix(z ^ ((ids + np.uint64(1)) * _G))
+_ns = dict(vars(_kr))
+_ns.update(real=_HostReal())
+_ns["math"] = np          # np.sqrt/log/cos act elementwise like math's
+for _name in ("hash32", "rand_bits", "rand_uniform", "rand_normal"):
+    _f = getattr(_kr, _name)
+    _ns[_name] = _types.FunctionType(_f.__code__, _ns, _name)
 
 
 def uniform(seed, ids, purpose, step=0, lane=0):
-    """Uniform doubles in [0, 1) (53 random bits); ``lane`` picks one of several draws per particle."""
-    h = hash64(seed, np.asarray(ids, np.uint64) * np.uint64(8) + np.uint64(lane), purpose, step)
-    return (h >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+    """Uniform in [0, 1) (24 bits), as float64, for an array of ids."""
+    ids = np.asarray(ids, dtype=np.int64)
+    return _ns["rand_uniform"](np.int64(seed), ids, np.int64(purpose), np.int64(step), np.int64(lane))
+
+
+def normal(seed, ids, purpose, step=0, lane=0):
+    ids = np.asarray(ids, dtype=np.int64)
+    return _ns["rand_normal"](np.int64(seed), ids, np.int64(purpose), np.int64(step), np.int64(lane))
+
+
+def bits(seed, ids, purpose, step=0, lane=0):
+    ids = np.asarray(ids, dtype=np.int64)
+    return _ns["rand_bits"](np.int64(seed), ids, np.int64(purpose), np.int64(step), np.int64(lane))
+

@@ -5,4 +5,4 @@ Importing this package registers every algorithm with :mod:`particlesim.backend.
 Array conventions: vectors are ``(3, capacity)`` arrays (structure of arrays: each
 component contiguous), scalars per particle are ``(capacity,)``; ``n`` is the live count.
 """
-from . import hashing, radix_sort, grid_sort, grid_atomic, neighbours, dem, integrate, reduce, compact  # noqa: F401
+from . import hashing, radix_sort, grid_sort, grid_atomic, neighbours, dem, integrate, reduce, compact, random  # noqa: F401

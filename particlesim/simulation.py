@@ -121,7 +121,12 @@ class Simulation:
 
         pos, vel, radius, mass, ids = initial_particles(scene)
         n = len(pos)
-        self.state = ParticleState(self.be, self.dtype, n)
+        attrs = ["pos", "vel", "force", "radius", "inv_mass", "id"]
+        # velocity-dependent contact forces under Verlet need the predicted velocity
+        self.predict_velocity = self.collisions and self.integrator == "velocity-verlet"
+        if self.predict_velocity:
+            attrs.append("vel_pred")
+        self.state = ParticleState(self.be, self.dtype, n, attrs)
         self.state.set(n, pos=pos, vel=vel, force=np.zeros_like(pos), radius=radius,
                        inv_mass=1.0 / mass, id=ids)
         self._mass = float(mass[0])
@@ -181,16 +186,19 @@ class Simulation:
                           TimeStepWarning, stacklevel=3)
 
     # -- the step ------------------------------------------------------------------------------
-    def _grid_arrays(self):
+    def _grid_arrays(self, vel=None):
         st = self.state
-        return {"pos": st["pos"], "vel": st["vel"], "radius": st["radius"], "inv_mass": st["inv_mass"]}
+        return {"pos": st["pos"], "vel": st["vel"] if vel is None else vel, "radius": st["radius"],
+                "inv_mass": st["inv_mass"]}
 
-    def compute_forces(self):
-        """force = sum of pair forces at the current positions (zero without collisions)."""
+    def compute_forces(self, vel=None):
+        """force = sum of pair forces at the current positions (zero without collisions).
+
+        ``vel``: the velocities the contact model sees (default: the state's)."""
         if not self.collisions:
             return
         st = self.state
-        grid, order, data = self.grid.build(st.n, self._grid_arrays(), self.timer)
+        grid, order, data = self.grid.build(st.n, self._grid_arrays(vel), self.timer)
         with self.timer.phase("collide"):
             self.grid.ks.launch("k_pair_force", st.n, self.grid.gp, self.grid.gi, grid, order, data,
                            self.mp, st["force"])
@@ -203,8 +211,15 @@ class Simulation:
 
     def _step_once(self):
         if self.integrator == "velocity-verlet":
-            self._integrate("k_verlet_drift")
-            self.compute_forces()
+            if self.predict_velocity:
+                st = self.state
+                with self.timer.phase("integrate"):
+                    self.ks.launch("k_verlet_drift_predict", st.n, st["pos"], st["vel"], st["force"],
+                                   st["inv_mass"], st["radius"], self.ip, self.bc, st["vel_pred"])
+                self.compute_forces(st["vel_pred"])
+            else:
+                self._integrate("k_verlet_drift")
+                self.compute_forces()
             self._integrate("k_verlet_kick")
         else:
             self.compute_forces()

@@ -12,6 +12,7 @@ import numpy as np
 ATTRIBUTES = {
     "pos": (3, "real"),       # position, length
     "vel": (3, "real"),       # velocity, length/time
+    "vel_pred": (3, "real"),  # velocity predicted at the force evaluation (velocity Verlet)
     "force": (3, "real"),     # force, mass*length/time^2
     "radius": (1, "real"),    # length
     "inv_mass": (1, "real"),  # 1/mass

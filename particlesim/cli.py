@@ -38,25 +38,71 @@ def _fail(msg):
     return EXIT_BAD_INPUT
 
 
-def cmd_run(a):
-    from .scene import load_scene
-    from .simulation import SimulationError, make_simulation
+def _substeps_arg(v):
+    if v == "auto":
+        return v
+    try:
+        k = int(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number or 'auto', got {v!r}") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {k}")
+    return k
 
-    scene = load_scene(a.scene, a.set or ())
-    steps = a.steps if a.steps is not None else scene["scene"]["steps"]
+
+def cmd_run(a):
+    from .checkpoint import CheckpointError
+    from .scene import load_scene
+    from .simulation import Simulation, SimulationError, make_simulation
+
+    t0 = time.perf_counter()
+    if a.resume:
+        if a.scene is not None or a.set:
+            return _fail("--resume takes the scene from the checkpoint; do not give a scene or --set")
+        try:
+            sim = Simulation.from_checkpoint(a.resume, backend=a.backend)
+        except CheckpointError as e:
+            return _fail(str(e))
+        scene = sim.scene
+    else:
+        scene = load_scene(a.scene or "cube", a.set or ())
+        sim = None
+    total = a.steps if a.steps is not None else scene["scene"]["steps"]
     every = a.every or scene["output"]["every"]
     out = a.out or scene["output"]["path"]
-    if out and os.path.exists(out) and not a.overwrite:
-        return _fail(f"{out}: output exists (use --overwrite to replace it)")
-    t0 = time.perf_counter()
-    sim = make_simulation(scene, backend=a.backend, precision=a.precision)
-    writer = sim.open_writer(out, overwrite=a.overwrite) if out else None
+    ckpt = a.checkpoint or (f"{out}.ckpt.h5" if out else "particlesim.ckpt.h5")
+    if not a.resume and out and os.path.exists(out) and not a.overwrite:
+        return _fail(f"{out}: output exists (use --overwrite to replace it, or --resume a checkpoint)")
+    if sim is None:
+        sim = make_simulation(scene, backend=a.backend, precision=a.precision, substeps=a.substeps)
+    steps = total - sim.step_count
+    if steps < 0:
+        return _fail(f"--steps {total}: the checkpoint is already at step {sim.step_count}")
+    writer = None
+    if out:
+        if a.resume:
+            from .io import TrajectoryWriter
+            # frames after the checkpoint (written before a crash) are dropped, then re-made
+            writer = TrajectoryWriter(out, n_capacity=sim.state.n, append=True,
+                                      truncate_after_step=sim.step_count, dtype=sim.dtype)
+        else:
+            writer = sim.open_writer(out, overwrite=a.overwrite)
     ke0 = sim.kinetic_energy()
     t1 = time.perf_counter()
+    progress = Progress(steps, a.progress)
     try:
-        sim.run(steps, writer=writer, every=every, progress=Progress(steps, a.progress))
+        done = 0
+        chunk = a.checkpoint_every or steps
+        while done < steps:
+            k = min(chunk, steps - done)
+            sim.run(k, writer=writer, every=every, progress=lambda d, t: progress(done + d, steps))
+            done += k
+            if a.checkpoint_every:
+                sim.save_checkpoint(ckpt)
     except SimulationError as e:
         print(f"particlesim: run failed: {e}", file=sys.stderr)
+        if writer is not None:
+            print(f"particlesim: {out} holds every frame up to the last good one", file=sys.stderr)
         return 1
     finally:
         if writer is not None:
@@ -65,15 +111,18 @@ def cmd_run(a):
     ke1 = sim.kinetic_energy()
     print(f"scene      {scene.name} ({scene.source})")
     print(f"backend    {a.backend}, {sim.precision}, {sim.integrator}, "
-          f"grid {scene['collisions']['grid'] if sim.collisions else 'none'}")
+          f"grid {sim.grid.build_kind if sim.grid is not None else 'none'}")
     print(f"particles  {sim.n}")
     print(f"steps      {steps} x dt {sim.dt:g} = t {sim.time:g}"
-          + (f"   (dt/t_c = {sim.dt_over_tc():.3g})" if sim.collisions else ""))
+          + (f" (from step {total - steps})" if a.resume else "")
+          + (f"   (dt/t_c = {sim.dt_over_tc():.3g}, {sim.substeps} substep(s))" if sim.grid is not None else ""))
     print(f"kinetic    {ke0:.6g} -> {ke1:.6g}")
     print(f"wall       {t2 - t1:.2f} s run + {t1 - t0:.2f} s setup/compile; "
-          f"{sim.n * steps / max(t2 - t1, 1e-12) / 1e6:.2f} M particle-steps/s")
+          f"{sim.n * max(steps, 1) / max(t2 - t1, 1e-12) / 1e6:.2f} M particle-steps/s")
     if writer is not None:
         print(f"output     {out} ({writer.n_frames} frames every {every} steps)")
+    if a.checkpoint_every:
+        print(f"checkpoint {ckpt} (step {sim.step_count})")
     return 0
 
 
@@ -93,8 +142,11 @@ def cmd_info(a):
 
 def cmd_bench(a):
     from .bench import bench_dem, dumps, format_record
+    if a.model == "suite":   # the work-precision suite of `make bench` (particlesim.benchmarks)
+        from .benchmarks import run
+        return 1 if run()["failures"] else 0
     if a.model != "dem":
-        return _fail(f"bench: unknown case {a.model!r}; available: dem")
+        return _fail(f"bench: unknown case {a.model!r}; available: dem, suite")
     if a.n <= 0 or a.steps <= 0:
         return _fail("bench: --n and --steps must be positive")
     rec = bench_dem(a.n, a.steps, a.grid, a.hash, a.backend, a.precision, a.repeats)
@@ -106,7 +158,7 @@ def build_parser():
     p = argparse.ArgumentParser(prog="particlesim", description="Particle systems on CPU, CUDA and MPI.")
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a scene")
-    r.add_argument("scene", nargs="?", default="cube", help="built-in scene name or FILE.toml")
+    r.add_argument("scene", nargs="?", default=None, help="built-in scene name or FILE.toml (default: cube)")
     r.add_argument("--steps", type=int)
     r.add_argument("--out", help="trajectory file (H5MD); default: the scene's [output] path")
     r.add_argument("--every", type=int, help="write a frame every K steps")
@@ -115,6 +167,11 @@ def build_parser():
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scene key")
     r.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     r.add_argument("--progress", action="store_true", default=None, help="force the progress bar")
+    r.add_argument("--substeps", type=_substeps_arg, help="substeps per step, or 'auto' (from dt/t_c)")
+    r.add_argument("--checkpoint-every", type=int, metavar="K", help="write a checkpoint every K steps")
+    r.add_argument("--checkpoint", metavar="FILE", help="checkpoint path (default: OUT.ckpt.h5)")
+    r.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from a checkpoint")
+    r.add_argument("--render", metavar="PNG", help="also write a picture of the final frame")
     r.set_defaults(func=cmd_run)
     s = sub.add_parser("scenes", help="list the built-in scenes")
     s.set_defaults(func=cmd_scenes)
@@ -122,7 +179,7 @@ def build_parser():
     i.add_argument("file")
     i.set_defaults(func=cmd_info)
     b = sub.add_parser("bench", help="benchmark a model")
-    b.add_argument("model", help="dem")
+    b.add_argument("model", help="dem, or suite (every accuracy/speed case; writes docs/accuracy.md)")
     b.add_argument("--n", type=int, default=65536)
     b.add_argument("--steps", type=int, default=100)
     b.add_argument("--grid", choices=("sort", "atomic"), default="sort")
@@ -132,6 +189,8 @@ def build_parser():
     b.add_argument("--repeats", type=int, default=3)
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
+    from .render.command import add_parser as add_render_parser
+    add_render_parser(sub)
     return p
 
 

@@ -17,6 +17,7 @@ from .kernels.integrate import OPEN, PERIODIC, REFLECT
 from .scene import Scene, load_scene
 from .state import ParticleState
 from .timing import PhaseTimer
+from .accuracy import time_step
 
 _BC = {"reflect": REFLECT, "periodic": PERIODIC, "open": OPEN}
 _INTEGRATOR_KERNELS = {"euler": "k_euler", "symplectic-euler": "k_symplectic_euler",
@@ -25,6 +26,10 @@ _INTEGRATOR_KERNELS = {"euler": "k_euler", "symplectic-euler": "k_symplectic_eul
 
 class TimeStepWarning(UserWarning):
     """dt is a large fraction of the contact time: contacts are under-resolved."""
+
+
+class EnergyWarning(RuntimeWarning):
+    """Energy grew a lot in a scene with no energy source: an unstable run."""
 
 
 class SimulationError(RuntimeError):
@@ -99,9 +104,10 @@ class Simulation:
     profile : bool, time each phase (synchronising the device between phases)
     """
 
-    def __init__(self, scene, backend="cpu", precision=None, profile=False):
+    def __init__(self, scene, backend="cpu", precision=None, profile=False, substeps=None):
         if not isinstance(scene, Scene):
             scene = load_scene(scene)
+        self._substeps_request = substeps if substeps is not None else scene["scene"]["substeps"]
         self.scene = scene
         s = scene["scene"]
         self.precision = precision or s["precision"]
@@ -109,7 +115,7 @@ class Simulation:
         self.be = get_backend(backend)
         self.backend = backend
         self.integrator = s["integrator"]
-        self.dt = s["dt"]
+        self.dt = time_step(scene)  # [scene] dt, or target_dt_over_tc * t_c (accuracy.py)
         self.collisions = scene.has_collisions
         c, box = scene["collisions"], scene["box"]
 
@@ -155,11 +161,14 @@ class Simulation:
             periodic = [b == "periodic" for b in box["boundary"]]
             self.grid = UniformGrid(self.be, self.kernel_set, box["lo"], box["hi"], 2 * self._radius, periodic,
                                     c["grid"], c["hash"], self.dtype, n, c["max_per_cell"])
-            self.check_time_step()
+            self._choose_substeps()
             if self.integrator == "velocity-verlet":
                 self.compute_forces()
         else:
             self.contact_time = math.inf
+            self.substeps = 1 if self._substeps_request == "auto" else int(self._substeps_request)
+            self._set_inner_dt()
+        self._energy_ref = None
         self.check_finite()  # rejects a bad initial state, and compiles the check up front
 
     def kernel_set(self, grid_bindings):
@@ -174,12 +183,64 @@ class Simulation:
         return self.state.n
 
     def dt_over_tc(self):
-        return self.dt / self.contact_time
+        """The integration step over the contact time (what contact accuracy depends on)."""
+        return self.dt / getattr(self, "substeps", 1) / self.contact_time
+
+    def _set_inner_dt(self):
+        """The kernels integrate with dt / substeps."""
+        ip = self.be.to_host(self.ip).copy()
+        ip[0] = self.dt / self.substeps
+        self.ip = self.be.asarray(ip, self.dtype)
+
+    def _choose_substeps(self, min_substeps=1):
+        """``substeps = 'auto'``: enough substeps that dt/substeps <= max_dt_fraction * t_c;
+        otherwise warn when the (sub)step is too large."""
+        frac = self.scene["scene"]["max_dt_fraction"]
+        req = self._substeps_request
+        if req == "auto":
+            by_contact = int(math.ceil(self.dt / (frac * self.contact_time) - 1e-9))
+            self.substeps = max(min_substeps, by_contact, self._substeps_for_speed(), 1)
+        else:
+            self.substeps = int(req)
+        self._set_inner_dt()
+        self.check_time_step()
+
+    #: a (sub)step may move the fastest particle at most this fraction of a radius
+    MAX_MOVE_PER_STEP = 0.25
+
+    def max_speed(self):
+        tile, nt = self._tiles()
+        out = self.be.zeros(nt, self.dtype)
+        self.ks.launch("k_tile_max_speed2", nt, self.state["vel"], self.state.n, tile, out)
+        return math.sqrt(float(np.max(self.be.to_host(out)))) if self.state.n else 0.0
+
+    def _substeps_for_speed(self):
+        """Substeps so the fastest particle moves <= MAX_MOVE_PER_STEP radii per substep: a
+        fast pair is then resolved instead of passing through each other."""
+        move = self.max_speed() * self.dt / (self.MAX_MOVE_PER_STEP * self._radius)
+        return int(math.ceil(move - 1e-9)) if move > 0 else 1
+
+    def check_displacement(self):
+        """At each check: in auto mode raise the substeps for fast particles; otherwise warn."""
+        if self.grid is None:
+            return
+        need = self._substeps_for_speed()
+        if need <= self.substeps:
+            return
+        if self._substeps_request == "auto":
+            self.substeps = need
+            self._set_inner_dt()
+        elif not getattr(self, "_warned_speed", False):
+            self._warned_speed = True
+            warnings.warn(f"{self.scene.source}: at step {self.step_count} the fastest particle moves "
+                          f"{self.max_speed() * self.dt / self.substeps / self._radius:.3g} radii per step "
+                          f"(limit {self.MAX_MOVE_PER_STEP}); fast pairs may pass through each other "
+                          "(use --substeps auto)", TimeStepWarning, stacklevel=3)
 
     def check_time_step(self):
-        """Warn when ``dt > max_dt_fraction * t_c`` (contacts resolved by too few steps)."""
+        """Warn when ``dt/substeps > max_dt_fraction * t_c`` (contacts resolved by too few steps)."""
         frac = self.scene["scene"]["max_dt_fraction"]
-        if self.dt > frac * self.contact_time:
+        if self.dt / self.substeps > frac * self.contact_time * (1 + 1e-9):
             warnings.warn(f"{self.scene.source}: dt = {self.dt:g} is {self.dt_over_tc():.3g} t_c "
                           f"(t_c = {self.contact_time:.4g}); the limit is {frac:g} t_c. Contacts are "
                           f"under-resolved; explicit schemes go unstable near dt ~ t_c/pi.",
@@ -228,12 +289,18 @@ class Simulation:
     def step(self, nsteps=1):
         """Advance ``nsteps`` time steps."""
         check = self.scene["scene"]["check_every"]
+        if self._energy_ref is None and nsteps and (self.step_count % check) + nsteps >= check:
+            # the reference energy for the instability check is taken before the first step
+            self._energy_ref = (self.step_count, self.total_energy()) if not self.has_energy_source() else ()
         for _ in range(nsteps):
-            self._step_once()
+            for _ in range(self.substeps):
+                self._step_once()
             self.step_count += 1
             self.time = self.step_count * self.dt
             if self.step_count % check == 0:
                 self.check_finite()
+                self.check_energy()
+                self.check_displacement()
 
     # -- reductions ----------------------------------------------------------------------------
     def _tiles(self):
@@ -270,6 +337,76 @@ class Simulation:
             pid = int(self.be.to_host(st["id"])[k])
             raise SimulationError(f"non-finite position or velocity at step {self.step_count} "
                                   f"(t = {self.time:g}), particle id {pid}")
+
+    def potential_energy_gravity(self):
+        """sum of m (-g . x) measured from the box's lowest point, so >= 0 in a walled box."""
+        g = self.scene["scene"]["gravity"]
+        if not np.any(g):
+            return 0.0
+        box = self.scene["box"]
+        lowest = np.where(g > 0, box["hi"], box["lo"])
+        h = self.state.to_host(["pos", "inv_mass"])
+        return float(np.sum(((lowest - h["pos"]) @ g) / h["inv_mass"]))
+
+    def contact_energy(self):
+        """Elastic energy stored in the contact springs, sum over pairs of k (D - d)^2 / 2."""
+        if self.grid is None:
+            return 0.0
+        st = self.state
+        ks = self.be.kernel_set(self.precision, {**self.grid.ks.bindings, "pair_init": "dem_energy_init",
+                                                 "pair_term": "dem_energy_term"})
+        grid, order, data = self.grid.build(st.n, self._grid_arrays())
+        out = self.be.zeros(max(st.n, 1), self.dtype)
+        ks.launch("k_pair_scalar", st.n, self.grid.gp, self.grid.gi, grid, order, data, self.mp, out)
+        return float(np.sum(self.be.to_host(out)[:st.n], dtype=np.float64))
+
+    def total_energy(self):
+        """Kinetic + gravitational (from the box's lowest point) + contact spring energy."""
+        return self.kinetic_energy() + self.potential_energy_gravity() + self.contact_energy()
+
+    def has_energy_source(self):
+        """Models that inject energy (emitters, self-propelled boids) override this."""
+        return False
+
+    def check_energy(self):
+        """Warn (:class:`EnergyWarning`) when kinetic plus gravitational energy grew by more than
+        ``energy_growth_limit`` times over the last check interval in a scene without energy
+        sources: the signature of an unstable time step."""
+        if self.has_energy_source():
+            return
+        e = self.total_energy()
+        ref = self._energy_ref
+        self._energy_ref = (self.step_count, e)
+        if ref is None:
+            return
+        if not ref:
+            return
+        step0, e0 = ref
+        limit = self.scene["scene"]["energy_growth_limit"]
+        # potential energy is measured from the lowest point of the box, so e >= 0 and a
+        # ratio means something
+        if e0 > 0 and e > limit * e0:
+            warnings.warn(f"{self.scene.source}: energy rose from {e0:.4g} to {e:.4g} between steps "
+                          f"{step0} and {self.step_count} with no energy source (dt/t_c = "
+                          f"{self.dt_over_tc():.3g}); the time step is probably unstable "
+                          "(try --substeps auto)", EnergyWarning, stacklevel=3)
+
+    # -- checkpoints (particlesim.checkpoint) -----------------------------------------------------
+    def checkpoint_extra(self):
+        """Model state beyond the particle arrays, as a dict of NumPy arrays (override in models)."""
+        return {}
+
+    def restore_extra(self, extra):
+        """Inverse of :meth:`checkpoint_extra`."""
+
+    def save_checkpoint(self, path):
+        from . import checkpoint
+        checkpoint.save(self, path)
+
+    @classmethod
+    def from_checkpoint(cls, path, backend="cpu", **kw):
+        from . import checkpoint
+        return checkpoint.load(path, backend, **kw)
 
     def observables(self):
         return {"kinetic_energy": self.kinetic_energy(), "particle_count": float(self.state.n)}

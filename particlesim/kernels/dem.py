@@ -64,3 +64,25 @@ def k_pair_force(i, gp, gi, grid, order, data, mp, force):
     force[0, o] = acc[0]
     force[1, o] = acc[1]
     force[2, o] = acc[2]
+
+
+@device
+def dem_energy_init(k, data, mp):
+    return real(0.0)  # noqa: F821
+
+
+@device
+def dem_energy_term(acc, k, j, rx, ry, rz, r2, data, mp):
+    """Half of the pair's spring energy k (D - d)^2 / 2 (each pair is visited from both sides)."""
+    rad = data[2]
+    dd = rad[k] + rad[j]
+    if r2 >= dd * dd:
+        return acc
+    ov = dd - math.sqrt(r2)  # noqa: F821
+    return acc + real(0.25) * mp[0] * ov * ov  # noqa: F821
+
+
+@kernel
+def k_pair_scalar(i, gp, gi, grid, order, data, mp, out):
+    """out[owner(i)] = sum of a scalar pair_term over entry i's neighbours."""
+    out[grid_owner(order, i)] = neighbour_sum(i, gp, gi, grid, data, mp)  # noqa: F821

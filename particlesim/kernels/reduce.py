@@ -53,3 +53,16 @@ def k_tile_first_nonfinite(i, pos, vel, n, tile, out):
         if bad:
             out[i] = k
             return
+
+
+@kernel
+def k_tile_max_speed2(i, vel, n, tile, out):
+    """out[i] = max over tile i of |v|^2."""
+    m = real(0.0)  # noqa: F821
+    b = i * tile
+    e = min(b + tile, n)
+    for k in range(b, e):
+        v2 = vel[0, k] * vel[0, k] + vel[1, k] * vel[1, k] + vel[2, k] * vel[2, k]
+        if v2 > m:
+            m = v2
+    out[i] = m

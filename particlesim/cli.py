@@ -171,7 +171,6 @@ def build_parser():
     r.add_argument("--checkpoint-every", type=int, metavar="K", help="write a checkpoint every K steps")
     r.add_argument("--checkpoint", metavar="FILE", help="checkpoint path (default: OUT.ckpt.h5)")
     r.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from a checkpoint")
-    r.add_argument("--render", metavar="PNG", help="also write a picture of the final frame")
     r.set_defaults(func=cmd_run)
     s = sub.add_parser("scenes", help="list the built-in scenes")
     s.set_defaults(func=cmd_scenes)
@@ -189,8 +188,6 @@ def build_parser():
     b.add_argument("--repeats", type=int, default=3)
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
-    from .render.command import add_parser as add_render_parser
-    add_render_parser(sub)
     return p
 
 

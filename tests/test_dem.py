@@ -143,3 +143,19 @@ def test_integrators_fall_under_gravity(integrator):
     expected = {"velocity-verlet": 0.5 * g * t * t, "symplectic-euler": 0.5 * g * t * (t + dt),
                 "euler": 0.5 * g * t * (t - dt)}[integrator]
     assert abs(y - expected) < 1e-9
+
+
+def test_thread_count_does_not_change_the_bits():
+    import numba
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs 2 threads")
+    out = []
+    for threads in (1, 2):
+        numba.set_num_threads(threads)
+        try:
+            sim = Simulation(periodic_gas())
+            sim.step(40)
+            out.append(sim.host_state()["pos"])
+        finally:
+            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    np.testing.assert_array_equal(out[0], out[1])

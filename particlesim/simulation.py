@@ -104,6 +104,9 @@ class Simulation:
     profile : bool, time each phase (synchronising the device between phases)
     """
 
+    #: True: the contact model reads per-particle radius and mass (set by polydisperse models)
+    polydisperse = False
+
     def __init__(self, scene, backend="cpu", precision=None, profile=False, substeps=None):
         if not isinstance(scene, Scene):
             scene = load_scene(scene)
@@ -121,8 +124,14 @@ class Simulation:
 
         # compose: only the grid and pair model this scene uses are bound (and compiled)
         self.model_bindings = {}
+        # every sphere of a scene has one radius and one mass: the contact reads them from
+        # its parameters instead of gathering two per-particle arrays per step
+        self.uniform_spheres = not self.polydisperse
         if self.collisions:
-            self.model_bindings.update(pair_init="dem_init", pair_term="dem_term")
+            each = "uniform" if self.uniform_spheres else "each"
+            self.model_bindings.update(pair_init="dem_init", pair_term="dem_term",
+                                       pair_contact_distance=f"contact_distance_{each}",
+                                       pair_effective_mass=f"effective_mass_{each}")
         self.ks = self.kernel_set({})
 
         pos, vel, radius, mass, ids = initial_particles(scene)
@@ -157,7 +166,8 @@ class Simulation:
                 eta = c["damping"] if c["damping"] is not None else 0.0
                 zeta, eta_eff = 0.0, eta
             self.contact_time = contact.contact_time(k, m_eff, eta_eff)
-            self.mp = self.be.asarray([k, eta, zeta, c["shear"], c["attraction"]], self.dtype)
+            self.mp = self.be.asarray([k, eta, zeta, c["shear"], c["attraction"], 2 * self._radius, m_eff],
+                                      self.dtype)
             periodic = [b == "periodic" for b in box["boundary"]]
             self.grid = UniformGrid(self.be, self.kernel_set, box["lo"], box["hi"], 2 * self._radius, periodic,
                                     c["grid"], c["hash"], self.dtype, n, c["max_per_cell"])
@@ -249,8 +259,10 @@ class Simulation:
     # -- the step ------------------------------------------------------------------------------
     def _grid_arrays(self, vel=None):
         st = self.state
-        return {"pos": st["pos"], "vel": st["vel"] if vel is None else vel, "radius": st["radius"],
-                "inv_mass": st["inv_mass"]}
+        arrays = {"pos": st["pos"], "vel": st["vel"] if vel is None else vel}
+        if not self.uniform_spheres:
+            arrays.update(radius=st["radius"], inv_mass=st["inv_mass"])
+        return arrays
 
     def compute_forces(self, vel=None):
         """force = sum of pair forces at the current positions (zero without collisions).

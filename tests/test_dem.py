@@ -159,3 +159,15 @@ def test_thread_count_does_not_change_the_bits():
         finally:
             numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     np.testing.assert_array_equal(out[0], out[1])
+
+
+def test_per_particle_radius_and_mass_path_matches_uniform():
+    class Polydisperse(Simulation):
+        polydisperse = True
+
+    a = Simulation(periodic_gas())
+    b = Polydisperse(periodic_gas())
+    assert "radius" in b._grid_arrays() and "radius" not in a._grid_arrays()
+    a.step(30)
+    b.step(30)
+    np.testing.assert_allclose(b.host_state()["pos"], a.host_state()["pos"], rtol=0, atol=1e-12)

@@ -9,10 +9,35 @@ For a pair closer than ``D = r_k + r_j``, with ``r = x_j - x_k``, ``d = |r|``, `
 damping coefficient plus ``2 zeta sqrt(m_eff k_n)`` where ``zeta`` comes from a requested
 restitution (``m_eff`` per pair, so polydisperse masses get the right restitution).
 
-Model parameters ``mp`` (real array): ``[k_n, eta, zeta, k_t, k_att]``.
-Neighbour data: ``data = (pos, vel, radius, inv_mass)`` in the grid's iteration order.
+Model parameters ``mp`` (real array): ``[k_n, eta, zeta, k_t, k_att, D, m_eff]``.
+Neighbour data: ``data = (pos, vel, radius, inv_mass)`` in the grid's iteration order, or
+``(pos, vel)`` when every sphere has the same radius and mass: then ``pair_contact_distance``
+and ``pair_effective_mass`` are bound to versions that read ``D`` and ``m_eff`` from ``mp``,
+and the grid neither gathers nor reads the per-particle arrays.
 """
 from ..backend.registry import device, kernel
+
+
+@device
+def contact_distance_each(data, mp, k, j):
+    rad = data[2]
+    return rad[k] + rad[j]
+
+
+@device
+def contact_distance_uniform(data, mp, k, j):
+    return mp[5]
+
+
+@device
+def effective_mass_each(data, mp, k, j):
+    inv_m = data[3]
+    return real(1.0) / (inv_m[k] + inv_m[j])  # noqa: F821
+
+
+@device
+def effective_mass_uniform(data, mp, k, j):
+    return mp[6]
 
 
 @device
@@ -23,8 +48,7 @@ def dem_init(k, data, mp):
 
 @device
 def dem_term(acc, k, j, rx, ry, rz, r2, data, mp):
-    rad = data[2]
-    dd = rad[k] + rad[j]
+    dd = pair_contact_distance(data, mp, k, j)  # noqa: F821
     if r2 >= dd * dd:
         return acc
     d = math.sqrt(r2)  # noqa: F821
@@ -46,8 +70,7 @@ def dem_term(acc, k, j, rx, ry, rz, r2, data, mp):
     tx = vx - vn * nx
     ty = vy - vn * ny
     tz = vz - vn * nz
-    inv_m = data[3]
-    m_eff = real(1.0) / (inv_m[k] + inv_m[j])  # noqa: F821
+    m_eff = pair_effective_mass(data, mp, k, j)  # noqa: F821
     eta = mp[1] + mp[2] * real(2.0) * math.sqrt(m_eff * mp[0])  # noqa: F821
     spring = -mp[0] * (dd - d)
     fx = spring * nx + eta * vx + mp[3] * tx + mp[4] * rx
@@ -74,8 +97,7 @@ def dem_energy_init(k, data, mp):
 @device
 def dem_energy_term(acc, k, j, rx, ry, rz, r2, data, mp):
     """Half of the pair's spring energy k (D - d)^2 / 2 (each pair is visited from both sides)."""
-    rad = data[2]
-    dd = rad[k] + rad[j]
+    dd = pair_contact_distance(data, mp, k, j)  # noqa: F821
     if r2 >= dd * dd:
         return acc
     ov = dd - math.sqrt(r2)  # noqa: F821

@@ -10,7 +10,7 @@ export NUMBA_ENABLE_CUDASIM := $(CUDASIM)
 export OMPI_ALLOW_RUN_AS_ROOT := 1
 export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
 
-.PHONY: run test bench clean
+.PHONY: run test test-mpi bench clean
 
 $(STAMP): setup.cfg pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,13 +20,21 @@ $(STAMP): setup.cfg pyproject.toml
 
 run: $(STAMP)
 	mkdir -p out
-	$(VENV)/bin/particlesim run cube --out out/cube.h5 --overwrite
+	$(VENV)/bin/particlesim run cube --out out/cube.h5 --overwrite --render out/cube.png
 
 test: $(STAMP)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n 2 --dist loadfile tests
+	OMPI_MCA_mpi_yield_when_idle=1 $(VENV)/bin/mpirun --oversubscribe -n 2 \
+	    $(PY) -m pytest -q -p no:cacheprovider tests/mpi
 
 bench: $(STAMP)
 	$(PY) -m particlesim.benchmarks
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
+
+# The MPI suite at every rank count the slab decomposition is tested with (P = 1 runs in `test`).
+MPIRUN := $(VENV)/bin/mpirun
+test-mpi: $(STAMP)
+	for p in 2 3 4; do OMPI_MCA_mpi_yield_when_idle=1 $(MPIRUN) --oversubscribe -n $$p \
+	    $(PY) -m pytest -q -p no:cacheprovider tests/mpi || exit 1; done

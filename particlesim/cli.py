@@ -73,6 +73,19 @@ def cmd_run(a):
     ckpt = a.checkpoint or (f"{out}.ckpt.h5" if out else "particlesim.ckpt.h5")
     if not a.resume and out and os.path.exists(out) and not a.overwrite:
         return _fail(f"{out}: output exists (use --overwrite to replace it, or --resume a checkpoint)")
+    if a.render:
+        from .render.command import check_run_render
+        err = check_run_render(a.render, out, a.overwrite)
+        if err:
+            return _fail(err)
+    if sim is None and _mpi_size() > 1:
+        # under mpirun with several ranks: the slab decomposition (particlesim.mpi, docs/mpi.md)
+        if a.checkpoint_every:
+            return _fail("--checkpoint-every is not supported under MPI yet (run with one rank)")
+        from .mpi.driver import MPISimulation
+        sim = MPISimulation(scene, backend=a.backend, precision=a.precision, substeps=a.substeps)
+    elif _mpi_size() > 1:
+        return _fail("--resume is not supported under MPI yet (run with one rank)")
     if sim is None:
         sim = make_simulation(scene, backend=a.backend, precision=a.precision, substeps=a.substeps)
     steps = total - sim.step_count
@@ -123,6 +136,9 @@ def cmd_run(a):
         print(f"output     {out} ({writer.n_frames} frames every {every} steps)")
     if a.checkpoint_every:
         print(f"checkpoint {ckpt} (step {sim.step_count})")
+    if a.render:
+        from .render.command import render_after_run
+        render_after_run(a.render, out)
     return 0
 
 
@@ -145,8 +161,23 @@ def cmd_bench(a):
     if a.model == "suite":   # the work-precision suite of `make bench` (particlesim.benchmarks)
         from .benchmarks import run
         return 1 if run()["failures"] else 0
+    if a.model == "fountain":  # Reeves particle system at ~--n live particles (docs/performance_reeves.md)
+        from .bench import bench_fountain, format_fountain
+        if a.n <= 0 or a.steps <= 0:
+            return _fail("bench: --n and --steps must be positive")
+        rec = bench_fountain(a.n, a.steps, a.backend, a.precision, a.repeats)
+        print(dumps(rec) if a.json else format_fountain(rec))
+        return 0
+    if a.model in ("boids", "vicsek"):  # Reynolds flock / Vicsek at --n boids (docs/performance_boids.md)
+        from .bench import bench_boids, format_boids
+        if a.n <= 0 or a.steps <= 0:
+            return _fail("bench: --n and --steps must be positive")
+        rec = bench_boids(a.n, a.steps, a.grid, a.hash, a.backend, a.precision, a.repeats,
+                          rules="reynolds" if a.model == "boids" else "vicsek")
+        print(dumps(rec) if a.json else format_boids(rec))
+        return 0
     if a.model != "dem":
-        return _fail(f"bench: unknown case {a.model!r}; available: dem, suite")
+        return _fail(f"bench: unknown case {a.model!r}; available: dem, fountain, boids, vicsek, suite")
     if a.n <= 0 or a.steps <= 0:
         return _fail("bench: --n and --steps must be positive")
     rec = bench_dem(a.n, a.steps, a.grid, a.hash, a.backend, a.precision, a.repeats)
@@ -171,6 +202,7 @@ def build_parser():
     r.add_argument("--checkpoint-every", type=int, metavar="K", help="write a checkpoint every K steps")
     r.add_argument("--checkpoint", metavar="FILE", help="checkpoint path (default: OUT.ckpt.h5)")
     r.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from a checkpoint")
+    r.add_argument("--render", metavar="PNG", help="also write a picture of the final frame")
     r.set_defaults(func=cmd_run)
     s = sub.add_parser("scenes", help="list the built-in scenes")
     s.set_defaults(func=cmd_scenes)
@@ -178,7 +210,8 @@ def build_parser():
     i.add_argument("file")
     i.set_defaults(func=cmd_info)
     b = sub.add_parser("bench", help="benchmark a model")
-    b.add_argument("model", help="dem, or suite (every accuracy/speed case; writes docs/accuracy.md)")
+    b.add_argument("model", help="dem, fountain (Reeves, --n live particles), or suite "
+                                 "(every accuracy/speed case; writes docs/accuracy.md)")
     b.add_argument("--n", type=int, default=65536)
     b.add_argument("--steps", type=int, default=100)
     b.add_argument("--grid", choices=("sort", "atomic"), default="sort")
@@ -188,10 +221,29 @@ def build_parser():
     b.add_argument("--repeats", type=int, default=3)
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
+    from .render.command import add_parser as add_render_parser
+    add_render_parser(sub)
     return p
 
 
+def _mpi_size():
+    """Ranks of the MPI job this process was launched in (1 outside mpirun; imports nothing)."""
+    from .mpi import launched_size
+    return launched_size()
+
+
 def main(argv=None):
+    if _mpi_size() > 1:
+        # like `python -m mpi4py`: an exception on any rank aborts the whole job with its message;
+        # only rank 0 prints the run summary
+        from .mpi import abort_on_exception, world
+        if world().rank != 0:
+            sys.stdout = open(os.devnull, "w")
+        return abort_on_exception(_main, argv)
+    return _main(argv)
+
+
+def _main(argv=None):
     from .io import H5MDError
     from .scene import SceneError
 

@@ -86,18 +86,21 @@ def test_atomic_and_sort_builds_give_identical_trajectories():
     np.testing.assert_array_equal(out[0], out[1])
 
 
-def small_cube(n):
-    return load_scene("cube", [f"particles.count={n}", "scene.precision='float64'"])
+def small_cube(n, radius=None):
+    ov = [f"particles.count={n}", "scene.precision='float64'"]
+    if radius is not None:   # a coarser grid (fewer cells) keeps the CUDA simulator quick
+        ov += [f"particles.radius={radius}", f"particles.jitter={radius / 100}"]
+    return load_scene("cube", ov)
 
 
 def test_cpu_and_cuda_trajectories_agree(backend):
     if backend == "cpu":
         pytest.skip("compares cuda against cpu")
-    n = 27 if simulated() else 4096
+    n, radius = (27, 0.1) if simulated() else (4096, None)
     steps = 100
     res = {}
     for be in ("cpu", "cuda"):
-        sim = Simulation(small_cube(n), backend=be)
+        sim = Simulation(small_cube(n, radius), backend=be)
         # start in motion so that contacts, walls and shear all act within 100 steps
         h = sim.state.to_host()
         h["vel"] = np.tile([0.004, -0.01, 0.003], (n, 1)) * (1 + np.arange(n)[:, None] % 5)

@@ -48,7 +48,7 @@ def _run_cli(args, **kw):
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     common = ["--set", "particles.count=150", "--precision", "float64", "--every", "10"]
     full = tmp_path / "full.h5"
-    assert _run_cli(["run", "cube", "--steps", "400", "--out", str(full), *common]).wait() == 0
+    assert main(["run", "cube", "--steps", "400", "--out", str(full), *common]) == 0   # in-process reference
     out, ck = tmp_path / "killed.h5", tmp_path / "killed.ckpt"
     p = _run_cli(["run", "cube", "--steps", "100000", "--out", str(out), "--checkpoint", str(ck),
                   "--checkpoint-every", "50", *common])

@@ -6,3 +6,7 @@ Array conventions: vectors are ``(3, capacity)`` arrays (structure of arrays: ea
 component contiguous), scalars per particle are ``(capacity,)``; ``n`` is the live count.
 """
 from . import hashing, radix_sort, grid_sort, grid_atomic, neighbours, dem, integrate, reduce, compact, random  # noqa: F401
+from . import render  # noqa: F401,E402  (rendering: particlesim.render)
+from . import boids  # noqa: F401,E402  (Reynolds boids and Vicsek: particlesim.models.boids)
+from . import emitters, lifecycle  # noqa: F401,E402  (Reeves particle systems: particlesim.models.reeves)
+from . import slabs  # noqa: F401,E402  (MPI slab decomposition: particlesim.mpi)

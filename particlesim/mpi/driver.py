@@ -1,0 +1,437 @@
+"""The MPI-aware run: :class:`MPISimulation` composes a model's Simulation with slabs, halo and migration.
+
+Every rank builds the model's Simulation from the scene (the same initial particles, the
+same first forces as the serial run), keeps the particles of its slab, and swaps the
+model's grid for one of the same lattice sized for its slab's particles plus ghosts. The
+model itself is untouched: :class:`MPISimulation` wraps its ``compute_forces`` so that
+before each force pass the rank
+
+1. shifts its slab boundaries when the load is uneven (every ``[mpi] balance_every`` steps),
+2. migrates particles that left its slab to their owners (every attribute, id order kept),
+3. receives ghosts: the owned particles are ``0 .. n_owned-1``, the ghosts follow,
+
+then runs the model's own pass over owned + ghosts, and drops the ghosts again, so the
+integrator (and anything else the model launches over ``state.n``) runs over owned
+particles only. Models with a second pass call :meth:`refresh_ghosts` between passes.
+Reductions (kinetic energy, NaN checks, counts) are collective; frames are gathered to
+rank 0 with ``Gatherv``, sorted by id, and written by the serial
+:class:`~particlesim.io.TrajectoryWriter` (observables are computed by the model on the
+gathered state, so they are the serial run's own).
+
+Threads: unless ``NUMBA_NUM_THREADS`` is set or ``[mpi] threads`` is given, each rank uses
+``cores / ranks-on-this-node`` numba threads (at least 1).
+"""
+import os
+import time
+
+import numpy as np
+
+from ..scene import Scene, load_scene
+from ..simulation import SimulationError, make_simulation
+from ..state import ParticleState
+from .decomposition import SlabDecomposition, balance_shift, choose_axis, imbalance, slab_counts
+from .halo import Halo, Traffic
+from .migrate import Migrator
+
+MPI_DEFAULTS = {"axis": "longest", "skin": 0.0, "balance": True, "balance_every": 100,
+                "balance_threshold": 1.05, "balance_iterations": 20, "threads": 0}
+
+
+def mpi_settings(scene):
+    """The scene's ``[mpi]`` section (defaults where the schema has none)."""
+    out = dict(MPI_DEFAULTS)
+    try:
+        out.update({k: v for k, v in scene["mpi"].items() if v is not None})
+    except KeyError:
+        pass
+    return out
+
+
+def set_threads(comm, requested=0):
+    """numba threads for this rank: ``requested``, or NUMBA_NUM_THREADS if set, or cores / local ranks."""
+    import numba
+    from mpi4py import MPI
+    if requested and requested > 0:
+        n = requested
+    elif os.environ.get("NUMBA_NUM_THREADS"):
+        return numba.get_num_threads()
+    else:
+        local = comm.Split_type(MPI.COMM_TYPE_SHARED, key=comm.rank)
+        per_node = local.size
+        local.Free()
+        n = max(1, (os.cpu_count() or 1) // per_node)
+    n = max(1, min(int(n), numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(n)
+    return n
+
+
+class _NullWriter:
+    """What ranks other than 0 get from :meth:`MPISimulation.open_writer`."""
+
+    n_frames = 0
+
+    def close(self):
+        pass
+
+
+def check_model_support(scene, size):
+    """Refuse (clearly) a model that cannot run across ranks yet; never a silently wrong run."""
+    model = scene["scene"]["model"]
+    if size == 1 or model == "dem":
+        return
+    if model == "boids" and scene["boids"]["rules"] == "reynolds":
+        return
+    why = {"boids": "the Vicsek rules build the grid outside compute_forces and keep a scratch array "
+                    "sized to the initial count",
+           "reeves": "emitters and division create particles on every rank (births must be split "
+                     "between ranks, division ids need a P-independent scheme: particlesim.mpi.ids)"}
+    raise NotImplementedError(f"model {model!r} does not run under MPI with {size} ranks yet: "
+                              f"{why.get(model, 'its step is not routed through compute_forces')}; "
+                              "see docs/mpi.md (Models). Run it with one rank.")
+
+
+class MPISimulation:
+    """Run a scene across the ranks of ``comm`` with the serial answer.
+
+    Parameters
+    ----------
+    scene : Scene or str
+    backend, precision : as for :func:`~particlesim.simulation.make_simulation`
+    comm : mpi4py communicator (default ``COMM_WORLD``)
+    profile : bool, time the phases (the MPI ones included)
+    """
+
+    def __init__(self, scene, backend="cpu", precision=None, comm=None, profile=False, **kw):
+        from mpi4py import MPI
+        if not isinstance(scene, Scene):
+            scene = load_scene(scene)
+        self.comm = comm if comm is not None else MPI.COMM_WORLD
+        self.rank, self.size = self.comm.rank, self.comm.size
+        self.scene = scene
+        check_model_support(scene, self.size)
+        self.settings = mpi_settings(scene)
+        self.threads = set_threads(self.comm, self.settings["threads"])
+        self.sim = sim = make_simulation(scene, backend=backend, precision=precision, profile=profile, **kw)
+        self.traffic = Traffic()
+        self.exchange_s = 0.0
+        self.balance_count = 0
+        box = scene["box"]
+        self.box_lo, self.box_hi = np.asarray(box["lo"], float), np.asarray(box["hi"], float)
+        axis = choose_axis(self.box_lo, self.box_hi, self.settings["axis"])
+        self.axis = axis
+        periodic = box["boundary"][axis] == "periodic"
+        grid = sim.grid
+        self._g0 = None
+        if grid is not None:
+            self._g0 = {"lo": grid.lo.copy(), "hi": grid.hi.copy(), "dims": grid.dims.copy(),
+                        "periodic": grid.periodic.copy(), "cutoff": grid.cutoff, "build": grid.build_kind,
+                        "hash": grid.hash_kind, "max_per_cell": grid.max_per_cell}
+            g = int(grid.dims[axis])
+            width = grid.cell[axis]
+            reach = grid.cutoff + float(self.settings["skin"])
+            layers = max(1, int(np.ceil(reach / width * (1 - 1e-12))))
+            # the serial grid's own origin and inverse cell width, in the run's float type
+            ga = np.array([grid.lo[axis], 1.0 / grid.cell[axis]])
+        else:
+            g = 64 * self.size
+            layers = 0
+            L = self.box_hi[axis] - self.box_lo[axis]
+            ga = np.array([self.box_lo[axis], g / L])
+        self.dec = SlabDecomposition(self.box_lo, self.box_hi, axis, g, self.size, self.rank, periodic, layers)
+        st = sim.state
+        be = sim.be
+        self.ga = be.asarray(ga, sim.dtype)
+        self.migrator = Migrator(self.comm, self.dec, st, self.traffic)
+        self.halo = Halo(self.comm, self.dec, st, self.traffic)
+        self._update_lattice()
+        # the model's pass, and the hooks around it
+        self._model_forces = sim.compute_forces
+        self._model_check = sim.check_finite
+        self.n_owned = st.n
+        self.n_ghost = 0
+        sim.mpi = self
+        if self.size > 1:
+            sim.compute_forces = self.compute_forces
+            sim.check_finite = self.check_finite
+            sim.refresh_ghosts = self.refresh_ghosts
+            # the model's other periodic checks see global reductions
+            for name in ("check_energy", "check_displacement"):
+                if hasattr(sim, name):
+                    setattr(sim, name, self._collective_call(getattr(sim, name)))
+            # keep this rank's particles (they are in id order) and balance the initial load
+            self.migrator.classify(0, st.n)
+            keep = (be.to_host(self.migrator.owners)[:st.n] == self.rank).astype(np.int32)
+            st.compact(be.asarray(keep, np.int32))
+            self.n_owned = st.n
+            if self.settings["balance"]:
+                self.rebalance(force=False)
+            self._make_grid()
+        self._n_after = st.n
+        self.comm.Barrier()
+
+    # -- decomposition state ---------------------------------------------------------------------
+    def _update_lattice(self):
+        self.migrator.set_lattice(self.ga, self.sim.be.asarray(self.dec.cell_owner, np.int64))
+
+    def _make_grid(self):
+        """This rank's grid: the serial grid's lattice (origin, cells, periodic axes), sized for the
+        owned particles plus ghosts; only the slab's cells and the ghost layers are ever filled."""
+        from ..grid import UniformGrid
+        sim = self.sim
+        if self._g0 is None:
+            return
+        g0 = self._g0
+        sim.grid = None  # free the serial tables first
+        sim.grid = UniformGrid(sim.be, sim.kernel_set, g0["lo"], g0["hi"], g0["cutoff"], g0["periodic"],
+                               g0["build"], g0["hash"], sim.dtype, max(sim.state.n, 1), g0["max_per_cell"])
+
+    def local_histogram(self):
+        """Owned particles per global slab-axis cell (int64, length g)."""
+        n = self.sim.state.n
+        self.migrator._scratch(n)
+        self.migrator.classify(0, n)
+        cells = self.sim.be.to_host(self.migrator.cells)[:n]
+        return np.bincount(cells, minlength=self.dec.g).astype(np.int64)
+
+    def rebalance(self, force=True):
+        """LAMMPS ``balance shift``: move the slab boundaries to even out the counts. Collective.
+
+        Returns the imbalance (max/avg) before balancing. ``force=False``: only when above the
+        threshold.
+        """
+        from mpi4py import MPI
+        if self.size == 1:
+            return 1.0
+        hist = self.local_histogram()
+        glob = np.empty_like(hist)
+        self.comm.Allreduce([hist, MPI.INT64_T], [glob, MPI.INT64_T], op=MPI.SUM)
+        before = imbalance(slab_counts(glob, self.dec.bounds))
+        s = self.settings
+        if before <= s["balance_threshold"] and not force:
+            return before
+        new = balance_shift(glob, self.dec.bounds, self.dec.min_cells, s["balance_threshold"],
+                            s["balance_iterations"])
+        if not np.array_equal(new, self.dec.bounds):
+            self.dec.set_bounds(new)
+            self._update_lattice()
+            self.balance_count += 1
+            self.n_owned = self.sim.state.n
+            self.migrator.migrate()
+            self.n_owned = self.sim.state.n
+        return before
+
+    def slab_counts(self):
+        """Owned particles per rank (collective)."""
+        return np.array(self.comm.allgather(self.n_owned), np.int64)
+
+    # -- the hooks around the model's pass -------------------------------------------------------------
+    def _names_of(self, args, kw):
+        """Array arguments of the model's pass that are state arrays -> their attribute names (the
+        exchange replaces the state's arrays, so they are looked up again afterwards)."""
+        arrays = {id(a): name for name, a in self.sim.state.arrays.items()}
+        pa = [arrays.get(id(a)) for a in args]
+        pk = {k: arrays.get(id(v)) for k, v in kw.items()}
+        return pa, pk
+
+    def compute_forces(self, *args, **kw):
+        """The model's force pass with migration and the ghost exchange before it (the hook)."""
+        sim, st = self.sim, self.sim.state
+        pa, pk = self._names_of(args, kw)
+        t = time.perf_counter()
+        if st.n != self._n_after:
+            # births or deaths since the last pass: put the owned particles back in id order
+            self._sort_by_id()
+        self.n_owned = st.n
+        every = self.settings["balance_every"]
+        if self.settings["balance"] and every and sim.step_count and sim.step_count % every == 0:
+            self.rebalance(force=False)
+        moved = self.migrator.migrate()
+        n = st.n
+        self.n_owned = n
+        if moved:
+            self.migrator._scratch(n)
+            self.migrator.classify(0, n)
+        if self.dec.layers:
+            self.n_ghost = self.halo.exchange(self.migrator.cells, n)
+        self.exchange_s += time.perf_counter() - t
+        args = tuple(st[n] if n is not None else a for n, a in zip(pa, args))
+        kw = {k: (st[pk[k]] if pk[k] is not None else v) for k, v in kw.items()}
+        try:
+            self._model_forces(*args, **kw)
+        finally:
+            st.n = self.n_owned
+            self._n_after = st.n
+
+    def _sort_by_id(self):
+        st = self.sim.state
+        n = st.n
+        ids = self.sim.be.to_host(st["id"])[:n]
+        if n > 1 and np.any(ids[1:] < ids[:-1]):
+            self.migrator._gather(np.argsort(ids, kind="stable").astype(np.int64), n)
+
+    #: model reductions that the checks must see summed (or maxed) over all ranks
+    _REDUCTIONS = {"kinetic_energy": "sum", "potential_energy_gravity": "sum", "max_speed": "max",
+                   "momentum": "sum"}
+
+    def _collective_call(self, fn):
+        """``fn`` run with the model's reductions made global (every rank calls it at the same step)."""
+        from mpi4py import MPI
+        sim = self.sim
+
+        def wrapped(*a, **kw):
+            saved = {}
+            for name, op in self._REDUCTIONS.items():
+                orig = getattr(sim, name, None)
+                if orig is None:
+                    continue
+                saved[name] = sim.__dict__.get(name)
+
+                def glob(*x, _orig=orig, _op=op, **y):
+                    v = _orig(*x, **y)
+                    if isinstance(v, np.ndarray):
+                        return np.sum(self.comm.allgather(v), axis=0)
+                    return self.comm.allreduce(v, op=MPI.SUM if _op == "sum" else MPI.MAX)
+                setattr(sim, name, glob)
+            try:
+                return fn(*a, **kw)
+            finally:
+                for name, old in saved.items():
+                    if old is None:
+                        del sim.__dict__[name]
+                    else:
+                        setattr(sim, name, old)
+        return wrapped
+
+    def refresh_ghosts(self, names):
+        """Re-send attributes ``names`` of the current ghosts (during the model's force pass)."""
+        if self.size > 1 and self.dec.layers:
+            self.halo.refresh(tuple(names))
+
+    def check_finite(self):
+        """Collective NaN/Inf check: every rank raises the same SimulationError (lowest bad id)."""
+        from mpi4py import MPI
+        sim = self.sim
+        bad = np.iinfo(np.int64).max
+        msg = None
+        try:
+            self._model_check()
+        except SimulationError as e:
+            msg = str(e)
+            try:
+                bad = int(msg.rsplit("particle id", 1)[1])
+            except (IndexError, ValueError):
+                bad = -1
+        worst = self.comm.allreduce(bad, op=MPI.MIN)
+        if worst != np.iinfo(np.int64).max:
+            raise SimulationError(f"non-finite position or velocity at step {sim.step_count} "
+                                  f"(t = {sim.time:g}), particle id {worst}")
+
+    # -- the Simulation interface ------------------------------------------------------------------
+    def __getattr__(self, name):
+        # dt, time, step_count, precision, integrator, collisions, dt_over_tc ... come from the model
+        if name in ("sim", "__setstate__"):
+            raise AttributeError(name)
+        return getattr(self.sim, name)
+
+    @property
+    def n(self):
+        """Live particles on all ranks (collective)."""
+        return int(self.comm.allreduce(self.sim.state.n))
+
+    @property
+    def is_root(self):
+        return self.rank == 0
+
+    def step(self, nsteps=1):
+        self.sim.step(nsteps)
+
+    def kinetic_energy(self):
+        return float(self.comm.allreduce(self.sim.kinetic_energy()))
+
+    def momentum(self):
+        return np.sum(self.comm.allgather(self.sim.momentum()), axis=0)
+
+    def gather(self, names=None, root=0):
+        """The live particles of every rank on ``root``, sorted by id (dict of NumPy arrays, vectors
+        (n, 3)); None on the other ranks. ``Gatherv`` per attribute, counts first."""
+        from mpi4py import MPI
+        st = self.sim.state
+        self.n_owned = st.n
+        names = tuple(names or st.names)
+        local = st.to_host(names)
+        counts = np.array(self.comm.gather(self.n_owned, root=root) or [], np.int64)
+        out = {}
+        for name in names:
+            a = np.ascontiguousarray(local[name])
+            per = int(np.prod(a.shape[1:])) if a.ndim > 1 else 1
+            if self.rank == root:
+                recv = np.empty((int(counts.sum()),) + a.shape[1:], a.dtype)
+                self.comm.Gatherv(a, [recv, counts * per], root=root)
+                out[name] = recv
+            else:
+                self.comm.Gatherv(a, None, root=root)
+        if self.rank != root:
+            return None
+        order = np.argsort(out["id"], kind="stable") if "id" in out else slice(None)
+        return {k: v[order] for k, v in out.items()}
+
+    def host_state(self, names=("pos", "vel", "id")):
+        """Like :meth:`Simulation.host_state`, for the whole system, on every rank (sorted by id)."""
+        h = self.gather(tuple(dict.fromkeys(tuple(names) + ("id",))))
+        return self.comm.bcast(h, root=0) if self.size > 1 else h
+
+    def _on_full_state(self, full, fn):
+        """Rank 0: ``fn()`` with the model looking at the gathered state (and the serial grid), so its
+        observables and frames are the serial run's own."""
+        sim = self.sim
+        st = ParticleState(sim.be, sim.dtype, max(len(full["id"]), 1), sim.state.names)
+        st.set(len(full["id"]), **full)
+        saved = sim.state
+        sim.state = st  # the rank's grid is the serial lattice: it serves the whole state too
+        try:
+            return fn()
+        finally:
+            sim.state = saved
+
+    def _root_observables(self, full):
+        return self._on_full_state(full, self.sim.observables)
+
+    def observables(self):
+        full = self.gather()
+        obs = self._root_observables(full) if self.rank == 0 else None
+        return self.comm.bcast(obs, root=0)
+
+    # -- output ------------------------------------------------------------------------------------
+    def open_writer(self, path, overwrite=False):
+        """Rank 0: the serial TrajectoryWriter; other ranks: a stand-in. Collective."""
+        total = self.n
+        if self.rank != 0:
+            return _NullWriter()
+        from ..io import TrajectoryWriter
+        box = self.scene["box"]
+        return TrajectoryWriter(path, n_capacity=max(total, 1), box_lo=box["lo"], box_hi=box["hi"],
+                                boundary=box["boundary"], dtype=self.sim.dtype, scene_text=self.scene.text,
+                                overwrite=overwrite)
+
+    def write_frame(self, writer):
+        """Gather every attribute to rank 0 (sorted by id) and let the model write its serial frame."""
+        full = self.gather()
+        if self.rank == 0:
+            self._on_full_state(full, lambda: self.sim.write_frame(writer))
+
+    def run(self, steps, writer=None, every=None, progress=None):
+        """As :meth:`Simulation.run`, across the ranks (only rank 0 reports progress)."""
+        sim = self.sim
+        every = every or self.scene["output"]["every"]
+        if writer is not None and sim.step_count == 0:
+            self.write_frame(writer)
+        done = 0
+        while done < steps:
+            chunk = min(steps - done, every - sim.step_count % every)
+            self.step(chunk)
+            done += chunk
+            if writer is not None and sim.step_count % every == 0:
+                self.write_frame(writer)
+            if progress is not None and self.rank == 0:
+                progress(done, steps)
+        sim.be.synchronize()

@@ -1,0 +1,41 @@
+"""Reynolds boids under MPI: the serial trajectory (every attribute a boid carries goes with it)."""
+import numpy as np
+import pytest
+
+from particlesim.mpi.driver import MPISimulation
+from particlesim.simulation import make_simulation
+from scenes import collective_assert
+
+RTOL = 1e-9
+
+
+def _scene():
+    from particlesim.scene import load_scene
+    try:
+        return load_scene("flock", ["particles.count=300", "scene.precision='float64'", "scene.steps=200",
+                                    "box.lo=[-8.0, -8.0, -4.0]", "box.hi=[8.0, 8.0, 4.0]",
+                                    "boids.spheres=[[0.0, 0.0, 0.0, 2.0], [5.0, -5.0, 1.0, 1.5]]"])
+    except Exception as e:  # the boids model is someone else's work in progress
+        pytest.skip(f"flock scene unavailable: {e}")
+
+
+def test_boids_trajectory_equals_serial(comm):
+    sc = _scene()
+    ser = make_simulation(sc)
+    par = MPISimulation(sc)
+    names = ("pos", "vel", "id", "heading")
+    ok, msg = True, ""
+    for k in range(0, 200, 4):
+        ser.step(4)
+        par.step(4)
+        h = par.gather(names)
+        if comm.rank == 0 and ok:
+            s = ser.host_state(names)
+            if not np.array_equal(h["id"], s["id"]):
+                ok, msg = False, f"step {k + 4}: ids differ"
+            else:
+                for key, scale in (("pos", 16.0), ("vel", 4.0), ("heading", 1.0)):
+                    if not np.allclose(h[key], s[key], rtol=RTOL, atol=RTOL * scale):
+                        ok, msg = False, f"step {k + 4}: {key} differs by {np.abs(h[key] - s[key]).max():g}"
+                        break
+    collective_assert(comm, ok, msg)

@@ -1,0 +1,94 @@
+"""DEM under MPI: the serial trajectory, id conservation, load balance (run under mpirun -n 1..4)."""
+import numpy as np
+import pytest
+
+from particlesim.mpi.decomposition import imbalance
+from particlesim.mpi.driver import MPISimulation
+from particlesim.simulation import Simulation
+from scenes import cluster_scene, collective_assert, mixing_scene, slab0_scene
+
+RTOL = 1e-9
+
+
+def compare(comm, par, ser, step, scale):
+    """Rank 0: the gathered MPI state equals the serial one; returns (ok, message)."""
+    h = par.gather(("pos", "vel", "id"))
+    if comm.rank != 0:
+        return True, ""
+    s = ser.host_state(("pos", "vel", "id"))
+    ids = h["id"]
+    if len(ids) != len(np.unique(ids)):
+        return False, f"step {step}: duplicated ids"
+    if not np.array_equal(ids, s["id"]):
+        return False, f"step {step}: ids differ (lost {np.setdiff1d(s['id'], ids)[:5]}, extra {np.setdiff1d(ids, s['id'])[:5]})"
+    for k in ("pos", "vel"):
+        atol = RTOL * scale[k]
+        if not np.allclose(h[k], s[k], rtol=RTOL, atol=atol):
+            d = np.abs(h[k] - s[k]).max()
+            return False, f"step {step}: {k} differs by {d:g} (> {RTOL} relative)"
+    return True, ""
+
+
+@pytest.mark.parametrize("case", ["walls-periodic-z", "periodic-x"])
+def test_dem_trajectory_equals_serial(comm, case):
+    if case == "walls-periodic-z":
+        sc = mixing_scene(300, ("reflect", "periodic", "periodic"), mpi={"balance_every": 25})
+        steps = 200
+    else:
+        sc = mixing_scene(300, ("periodic", "periodic", "periodic"), mpi={"axis": "x", "balance_every": 10},
+                          seed=11)
+        steps = 120
+    ser = Simulation(sc)
+    par = MPISimulation(sc)
+    scale = {"pos": 0.4, "vel": 0.1}
+    ok, msg = True, ""
+    for k in range(0, steps, 4):
+        ser.step(4)
+        par.step(4)
+        good, m = compare(comm, par, ser, k + 4, scale)
+        if not good and ok:
+            ok, msg = False, m
+    collective_assert(comm, ok, msg)
+    # particles really crossed slab faces and periodic boundaries
+    moved = comm.allreduce(par.traffic.particles["migrate"])
+    assert comm.size == 1 or moved > 50
+
+
+def test_ids_conserved_when_a_slab_empties(comm):
+    """A drifting cluster crosses every slab face and the periodic boundary; slabs empty and refill."""
+    sc = cluster_scene()
+    ser = Simulation(sc)
+    par = MPISimulation(sc)
+    n = ser.n
+    empty_seen = False
+    ok, msg = True, ""
+    for k in range(200):
+        ser.step(1)
+        par.step(1)
+        counts = comm.allgather(par.sim.state.n)
+        empty_seen |= min(counts) == 0
+        ids = par.gather(("id",))
+        if comm.rank == 0 and ok:
+            if not np.array_equal(ids["id"], np.arange(n)):
+                ok, msg = False, f"step {k + 1}: ids are not exactly 0..{n - 1} once each"
+        if k % 20 == 19 and ok:
+            ok, msg = compare(comm, par, ser, k + 1, {"pos": 0.4, "vel": 0.1})
+    collective_assert(comm, ok, msg)
+    if comm.size > 1:
+        assert empty_seen, "no slab emptied: the test scene does not test empty ranks"
+
+
+def test_rebalance_from_one_slab(comm):
+    sc = slab0_scene()
+    par = MPISimulation(sc)
+    counts = par.slab_counts()
+    if comm.size > 1:
+        assert par.balance_count >= 1
+        assert imbalance(counts) < 1.1, f"counts {counts.tolist()}"
+        thick = np.diff(par.dec.bounds)
+        assert thick.min() >= par.dec.min_cells
+    assert counts.sum() == sc["particles"]["count"]
+    par.step(5)
+    h = par.gather(("id",))
+    ok = comm.rank != 0 or np.array_equal(h["id"], np.arange(sc["particles"]["count"]))
+    collective_assert(comm, ok, "ids lost or duplicated after rebalancing")

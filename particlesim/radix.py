@@ -36,7 +36,7 @@ class RadixSorter:
         self.vals2 = self.be.empty(capacity, np.int32)
         ntiles = -(-capacity // self._tile(capacity)) + 1
         self.hist = self.be.empty(256 * max(ntiles, 64), np.int32)
-        self.totals = self.be.empty(256, np.int32)
+        self.totals = self.be.empty(257, np.int32)
 
     def sort(self, keys, vals, n, nbits):
         """Sort the first ``n`` pairs by the low ``nbits`` bits of ``keys``.
@@ -61,7 +61,7 @@ class RadixSorter:
             shift = p * bits
             ks.launch("k_radix_hist", ntiles, src_k, n, tile, shift, mask, ntiles, self.hist)
             ks.launch("k_radix_scan_rows", mask + 1, self.hist, ntiles, mask + 1, self.totals)
-            ks.launch("k_radix_scan_digits", 1, self.totals, mask + 1)
+            ks.launch("k_scan_exclusive", 1, self.totals, mask + 1)  # totals[radix] gets the sum
             ks.launch("k_radix_scatter", ntiles, src_k, src_v, n, tile, shift, mask, ntiles,
                       self.hist, self.totals, dst_k, dst_v)
             src_k, src_v, dst_k, dst_v = dst_k, dst_v, src_k, src_v

@@ -49,6 +49,8 @@ class ParticleState:
         self.capacity = 0
         self.n = 0
         self.arrays = {}
+        self._spare = {}
+        self._src = None
         self.grow(capacity)
 
     def _shape_dtype(self, name, capacity):
@@ -61,6 +63,7 @@ class ParticleState:
         capacity = int(capacity)
         if capacity <= self.capacity:
             return
+        self._spare = {}       # compaction's spare arrays have the old capacity
         for name in self.names:
             shape, dt = self._shape_dtype(name, capacity)
             new = self.be.zeros(shape, dt)
@@ -102,6 +105,9 @@ class ParticleState:
 
         ``flags``: backend int array of at least ``n`` entries. Deaths, migration (flag the
         particles that stay) and anything else that removes particles go through here.
+        The gathers write into spare arrays kept from the previous compaction (births and
+        deaths happen every step in emitter scenes): after a compaction, hold no
+        references to the state's old arrays - read them from the state again.
         """
         n = self.n
         if n == 0:
@@ -115,12 +121,16 @@ class ParticleState:
         kept = int(self.be.to_host(offsets[nt:nt + 1])[0])
         if kept == n:
             return n
-        src = self.be.empty(max(kept, 1), np.int64)
-        ks.launch("k_tile_compact_index", nt, flags, n, tile, offsets, src)
+        if self._src is None or self._src.shape[0] < self.capacity:
+            self._src = self.be.empty(self.capacity, np.int64)
+        ks.launch("k_tile_compact_index", nt, flags, n, tile, offsets, self._src)
         for name in self.names:
             a = self.arrays[name]
-            dst = self.be.zeros(a.shape, a.dtype)
-            ks.launch("k_gather_vec" if a.ndim == 2 else "k_gather_scalar", kept, src, a, dst)
+            dst = self._spare.get(name)
+            if dst is None or dst.shape != a.shape or dst.dtype != a.dtype:
+                dst = self.be.empty(a.shape, a.dtype)
+            ks.launch("k_gather_vec" if a.ndim == 2 else "k_gather_scalar", kept, self._src, a, dst)
+            self._spare[name] = a
             self.arrays[name] = dst
         self.n = kept
         return kept

@@ -4,23 +4,9 @@
 (``NUMBA_ENABLE_CUDASIM=1``, which ``make test`` sets on machines without a GPU); tests
 then use small N because the simulator runs every GPU thread in Python.
 """
-import os
-
 import pytest
 
-
-def cuda_available():
-    if os.environ.get("NUMBA_ENABLE_CUDASIM", "0") == "1":
-        return True
-    try:
-        from numba import cuda
-        return cuda.is_available()
-    except Exception:
-        return False
-
-
-def simulated():
-    return os.environ.get("NUMBA_ENABLE_CUDASIM", "0") == "1"
+from devices import cuda_available, simulated
 
 
 @pytest.fixture(params=["cpu", "cuda"])

@@ -15,7 +15,7 @@ import particlesim as ps
 from particlesim.models.boids import BoidsSimulation, frame_quaternion
 from particlesim.scene import validate
 
-from conftest import cuda_available
+from devices import cuda_available
 
 
 def scene(positions, velocities, boids=None, box=None, **scene_kw):

@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 import pytest
 
-from conftest import simulated
+from devices import simulated
 from particlesim import Simulation, TimeStepWarning, contact, load_scene
 from particlesim.scene import validate
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from conftest import simulated
+from devices import simulated
 from particlesim.backend import get_backend
 from particlesim.radix import RadixSorter
 

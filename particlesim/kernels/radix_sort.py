@@ -34,16 +34,6 @@ def k_radix_scan_rows(i, hist, ntiles, radix, totals):
 
 
 @kernel
-def k_radix_scan_digits(i, totals, ndigits):
-    """Exclusive scan of the digit totals (one thread: ndigits is at most 256)."""
-    s = 0
-    for d in range(ndigits):
-        c = totals[d]
-        totals[d] = s
-        s += c
-
-
-@kernel
 def k_radix_scatter(i, keys, vals, n, tile, shift, mask, ntiles, hist, totals, keys_out, vals_out):
     b = i * tile
     e = min(b + tile, n)

@@ -114,49 +114,6 @@ def _interp_keyframes(em, t):
     return out
 
 
-class ReevesState(ParticleState):
-    """:class:`ParticleState` whose :meth:`compact` gathers into spare buffers it keeps.
-
-    The base compaction allocates a zeroed array per attribute per call; births and deaths
-    happen every step here, so the arrays the last compaction released are reused as the
-    next destinations (same kernels: tile counts, scan, stable index, gathers). Only this
-    model holds the state's arrays, and it re-reads them from the state after every step.
-    """
-
-    def grow(self, capacity):
-        self._spare = {}
-        super().grow(capacity)
-
-    def compact(self, flags):
-        n = self.n
-        if n == 0:
-            return 0
-        ks = self._kernels()
-        tile = max(64, -(-n // 256))
-        nt = -(-n // tile)
-        offsets = self.be.zeros(nt + 1, np.int64)
-        ks.launch("k_tile_count_flags", nt, flags, n, tile, offsets)
-        ks.launch("k_scan_exclusive", 1, offsets, nt)
-        kept = int(self.be.to_host(offsets[nt:nt + 1])[0])
-        if kept == n:
-            return n
-        if getattr(self, "_src", None) is None or self._src.shape[0] < self.capacity:
-            self._src = self.be.empty(self.capacity, np.int64)
-        ks.launch("k_tile_compact_index", nt, flags, n, tile, offsets, self._src)
-        spare = getattr(self, "_spare", {})
-        for name in self.names:
-            a = self.arrays[name]
-            dst = spare.get(name)
-            if dst is None or dst.shape != a.shape or dst.dtype != a.dtype:
-                dst = self.be.empty(a.shape, a.dtype)
-            ks.launch("k_gather_vec" if a.ndim == 2 else "k_gather_scalar", kept, self._src, a, dst)
-            spare[name] = a
-            self.arrays[name] = dst
-        self._spare = spare
-        self.n = kept
-        return kept
-
-
 def _unit(v):
     v = np.asarray(v, np.float64)
     n = np.linalg.norm(v)
@@ -320,7 +277,7 @@ class ReevesSimulation(Simulation):
         for u in self.users:
             register_attribute(user_attribute(u), 1)
             names += (user_attribute(u),)
-        self.state = ReevesState(self.be, self.dtype, at["capacity"], names)
+        self.state = ParticleState(self.be, self.dtype, at["capacity"], names)
         self.next_id = 0
         self.last = {"births": 0, "deaths": 0, "children": 0}
 

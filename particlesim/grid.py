@@ -23,8 +23,8 @@ GRID_BUILDS = ("sort", "atomic")
 HASHES = ("linear", "morton")
 
 
-def grid_bindings(build, hash_kind):
-    """The algorithm-name bindings a grid build and hash need in a KernelSet."""
+def grid_bindings(build, hash_kind, periodic=(True, True, True)):
+    """The algorithm-name bindings a grid build, hash and boundary need in a KernelSet."""
     if build not in GRID_BUILDS:
         raise ValueError(f"grid must be one of {GRID_BUILDS}, not {build!r}")
     if hash_kind not in HASHES:
@@ -32,7 +32,8 @@ def grid_bindings(build, hash_kind):
     p = "sort" if build == "sort" else "atomic"
     merge = "row_merge" if (build, hash_kind) == ("sort", "linear") else "no_row_merge"
     return {"cell_hash": f"{hash_kind}_hash", "grid_begin": f"{p}_begin", "grid_end": f"{p}_end",
-            "grid_item": f"{p}_item", "grid_owner": f"{p}_owner", "grid_row_merge": merge}
+            "grid_item": f"{p}_item", "grid_owner": f"{p}_owner", "grid_row_merge": merge,
+            "grid_min_image": "min_image" if any(periodic) else "min_image_none"}
 
 
 def _spread3(v):
@@ -70,7 +71,8 @@ class UniformGrid:
                  dtype=np.float64, capacity=1, max_per_cell=8):
         self.be = backend
         self._kernel_set = kernel_set
-        self.ks = kernel_set(grid_bindings(build, hash_kind))
+        self._periodic_any = bool(np.any(periodic))
+        self.ks = kernel_set(grid_bindings(build, hash_kind, (self._periodic_any,)))
         self.build_kind, self.hash_kind = build, hash_kind
         lo = np.asarray(lo, np.float64)
         hi = np.asarray(hi, np.float64)
@@ -211,7 +213,7 @@ class UniformGrid:
 
     def _switch_to_sort(self):
         self.build_kind = "sort"
-        self.ks = self._kernel_set(grid_bindings("sort", self.hash_kind))
+        self.ks = self._kernel_set(grid_bindings("sort", self.hash_kind, (self._periodic_any,)))
         self.sorter = RadixSorter(self.be, self.ks, self.capacity)
         self.counts = self.slots = None
         self._alloc_cells()

@@ -45,6 +45,12 @@ def wrap_cell(c, g):
 
 
 @device
+def min_image_none(d, length, periodic):
+    """No periodic axis in this grid: the displacement as it is (no per-pair branches)."""
+    return d
+
+
+@device
 def min_image(d, length, periodic):
     if periodic != 0:
         h = length * real(0.5)  # noqa: F821
@@ -62,9 +68,9 @@ def scan_entries(acc, k, b, e, h, grid, xk, yk, zk, lx, ly, lz, px, py, pz, cut2
     for s in range(b, e):
         j = grid_item(grid, h, s)  # noqa: F821
         if j != k:
-            rx = min_image(pos[0, j] - xk, lx, px)
-            ry = min_image(pos[1, j] - yk, ly, py)
-            rz = min_image(pos[2, j] - zk, lz, pz)
+            rx = grid_min_image(pos[0, j] - xk, lx, px)  # noqa: F821
+            ry = grid_min_image(pos[1, j] - yk, ly, py)  # noqa: F821
+            rz = grid_min_image(pos[2, j] - zk, lz, pz)  # noqa: F821
             r2 = rx * rx + ry * ry + rz * rz
             if r2 < cut2:
                 acc = pair_term(acc, k, j, rx, ry, rz, r2, data, mp)  # noqa: F821

@@ -585,22 +585,7 @@ def validate(raw, source="<scene>", text=""):
         if not isinstance(raw[sec], dict):
             raise SceneError(source, sec, None, "must be a table")
     for sec, keys in SCHEMA.items():
-        given = raw.get(sec, {})
-        for key in given:
-            if key not in keys:
-                near = difflib.get_close_matches(key, keys, n=1)
-                hint = f" (did you mean {near[0]!r}?)" if near else ""
-                raise SceneError(source, sec, key, f"unknown key{hint}")
-        vals = {}
-        for key, (check, default) in keys.items():
-            if key in given:
-                try:
-                    vals[key] = check(given[key])
-                except ValueError as e:
-                    raise SceneError(source, sec, key, str(e)) from None
-            else:
-                vals[key] = check(default) if default is not None else None
-        sections[sec] = vals
+        sections[sec] = _validate_entry(source, sec, keys, raw.get(sec, {}))
     for sec, keys in ARRAY_SCHEMA.items():
         sections[sec] = [_validate_entry(source, f"{sec} #{k}", keys, entry)
                          for k, entry in enumerate(raw.get(sec, []))]

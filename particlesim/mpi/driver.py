@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from ..scene import Scene, load_scene
-from ..simulation import SimulationError, make_simulation
+from ..simulation import Simulation, SimulationError, make_simulation
 from ..state import ParticleState
 from .decomposition import SlabDecomposition, balance_shift, choose_axis, imbalance, slab_counts
 from .halo import Halo, Traffic
@@ -420,18 +420,8 @@ class MPISimulation:
             self._on_full_state(full, lambda: self.sim.write_frame(writer))
 
     def run(self, steps, writer=None, every=None, progress=None):
-        """As :meth:`Simulation.run`, across the ranks (only rank 0 reports progress)."""
-        sim = self.sim
-        every = every or self.scene["output"]["every"]
-        if writer is not None and sim.step_count == 0:
-            self.write_frame(writer)
-        done = 0
-        while done < steps:
-            chunk = min(steps - done, every - sim.step_count % every)
-            self.step(chunk)
-            done += chunk
-            if writer is not None and sim.step_count % every == 0:
-                self.write_frame(writer)
-            if progress is not None and self.rank == 0:
-                progress(done, steps)
-        sim.be.synchronize()
+        """As :meth:`Simulation.run`, across the ranks (only rank 0 reports progress).
+
+        The same loop: it calls this wrapper's ``step`` and ``write_frame``; ``step_count``
+        and ``be`` come from the model through ``__getattr__``."""
+        Simulation.run(self, steps, writer, every, progress if self.rank == 0 else None)

@@ -131,7 +131,7 @@ class Simulation:
             each = "uniform" if self.uniform_spheres else "each"
             self.model_bindings.update(pair_init="dem_init", pair_term="dem_term",
                                        pair_contact_distance=f"contact_distance_{each}",
-                                       pair_effective_mass=f"effective_mass_{each}")
+                                       pair_damping=f"damping_{each}")
         self.ks = self.kernel_set({})
 
         pos, vel, radius, mass, ids = initial_particles(scene)
@@ -166,8 +166,8 @@ class Simulation:
                 eta = c["damping"] if c["damping"] is not None else 0.0
                 zeta, eta_eff = 0.0, eta
             self.contact_time = contact.contact_time(k, m_eff, eta_eff)
-            self.mp = self.be.asarray([k, eta, zeta, c["shear"], c["attraction"], 2 * self._radius, m_eff],
-                                      self.dtype)
+            self.mp = self.be.asarray([k, eta, zeta, c["shear"], c["attraction"], 2 * self._radius, m_eff,
+                                       eta + 2 * zeta * math.sqrt(m_eff * k)], self.dtype)
             periodic = [b == "periodic" for b in box["boundary"]]
             self.grid = UniformGrid(self.be, self.kernel_set, box["lo"], box["hi"], 2 * self._radius, periodic,
                                     c["grid"], c["hash"], self.dtype, n, c["max_per_cell"])

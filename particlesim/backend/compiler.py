@@ -21,13 +21,15 @@ CUDA::
         if i < n:
             body(i, a, b)
 """
+import hashlib
 import inspect
 import math
+import sys
 import types as pytypes
 
 import numba
 
-from . import registry
+from . import cache, registry
 
 
 def _clone(fn, ns):
@@ -52,7 +54,16 @@ class KernelSet:
         self.target = target
         self.real = real
         self.bindings = dict(bindings or {})
-        ns = {"__builtins__": __builtins__, "math": math, "real": real}
+        self.digest = hashlib.sha256("\0".join(
+            [target.name, str(real)] + [f"{k}={v}" for k, v in sorted(self.bindings.items())]
+        ).encode()).hexdigest()
+        # the namespace is a registered module's dict: numba's on-disk cache re-imports a
+        # function's module by name when it loads the machine code in a later process
+        mod = pytypes.ModuleType(f"_particlesim_kernels_{self.digest[:20]}")
+        sys.modules.setdefault(mod.__name__, mod)
+        mod = sys.modules[mod.__name__]
+        ns = mod.__dict__
+        ns.update({"__builtins__": __builtins__, "math": math, "real": real})
         ns.update(registry.CONSTANTS)
         ns.update(target.primitives())
         target.finalize(ns)
@@ -73,7 +84,8 @@ class KernelSet:
         if lk is None:
             body = registry.KERNELS[name]
             args = list(inspect.signature(body).parameters)[1:]
-            lk = self.target.make_launcher(name, args, self.ns)
+            digest = cache.kernel_digest(name, self.bindings, self.digest)
+            lk = self.target.make_launcher(name, args, self.ns, digest)
             self._launchers[name] = lk
         return lk
 

@@ -4,6 +4,8 @@ import os
 import numba
 import numpy as np
 
+from . import cache
+
 from .atomics import atomic_add as _cpu_atomic_add
 from .atomics import atomic_max as _cpu_atomic_max
 
@@ -24,14 +26,18 @@ class CPUTarget:
     def finalize(self, ns):
         pass
 
-    def make_launcher(self, name, args, ns):
+    def make_launcher(self, name, args, ns, digest=None):
         a = ", ".join(args)
         src = (f"def launch_{name}(_n_{', ' if a else ''}{a}):\n"
                f"    for i in prange(_n_):\n"
                f"        {name}(i{', ' if a else ''}{a})\n")
+        # a real file named by the digest of everything the code depends on lets numba
+        # cache the machine code on disk (see backend/cache.py)
+        path = cache.launcher_path(digest, name, src) if digest else None
         loc = {}
-        exec(compile(src, f"<particlesim launcher {name}>", "exec"), ns, loc)
-        return numba.njit(loc[f"launch_{name}"], parallel=True, error_model="numpy", nogil=True)
+        exec(compile(src, path or f"<particlesim launcher {name}>", "exec"), ns, loc)
+        return numba.njit(loc[f"launch_{name}"], parallel=True, error_model="numpy", nogil=True,
+                          cache=path is not None)
 
     def run(self, launcher, n, args):
         launcher(n, *args)
@@ -73,7 +79,7 @@ class CUDATarget:
     def device(self, fn):
         return self.cuda.jit(device=True)(fn)
 
-    def make_launcher(self, name, args, ns):
+    def make_launcher(self, name, args, ns, digest=None):
         a = ", ".join(args)
         src = (f"def launch_{name}(_n_{', ' if a else ''}{a}):\n"
                f"    i = cuda.grid(1)\n"

@@ -9,11 +9,15 @@ For a pair closer than ``D = r_k + r_j``, with ``r = x_j - x_k``, ``d = |r|``, `
 damping coefficient plus ``2 zeta sqrt(m_eff k_n)`` where ``zeta`` comes from a requested
 restitution (``m_eff`` per pair, so polydisperse masses get the right restitution).
 
-Model parameters ``mp`` (real array): ``[k_n, eta, zeta, k_t, k_att, D, m_eff]``.
+Model parameters ``mp`` (real array): ``[k_n, eta, zeta, k_t, k_att, D, m_eff, eta_eff]``
+with ``eta_eff = eta + 2 zeta sqrt(m_eff k_n)`` for equal spheres.
 Neighbour data: ``data = (pos, vel, radius, inv_mass)`` in the grid's iteration order, or
 ``(pos, vel)`` when every sphere has the same radius and mass: then ``pair_contact_distance``
-and ``pair_effective_mass`` are bound to versions that read ``D`` and ``m_eff`` from ``mp``,
+and ``pair_damping`` are bound to versions that read ``D`` and ``eta_eff`` from ``mp``,
 and the grid neither gathers nor reads the per-particle arrays.
+
+The force is evaluated as ``F = (spring - k_t v_n) n + (eta + k_t) v_rel + k_att r``, the
+same expression regrouped: one square root and one division per contact.
 """
 from ..backend.registry import device, kernel
 
@@ -30,14 +34,16 @@ def contact_distance_uniform(data, mp, k, j):
 
 
 @device
-def effective_mass_each(data, mp, k, j):
+def damping_each(data, mp, k, j):
+    """Dashpot coefficient of the pair: ``eta + 2 zeta sqrt(m_eff k_n)``, m_eff per pair."""
     inv_m = data[3]
-    return real(1.0) / (inv_m[k] + inv_m[j])  # noqa: F821
+    m_eff = real(1.0) / (inv_m[k] + inv_m[j])  # noqa: F821
+    return mp[1] + mp[2] * real(2.0) * math.sqrt(m_eff * mp[0])  # noqa: F821
 
 
 @device
-def effective_mass_uniform(data, mp, k, j):
-    return mp[6]
+def damping_uniform(data, mp, k, j):
+    return mp[7]
 
 
 @device
@@ -53,9 +59,10 @@ def dem_term(acc, k, j, rx, ry, rz, r2, data, mp):
         return acc
     d = math.sqrt(r2)  # noqa: F821
     if d > real(0.0):  # noqa: F821
-        nx = rx / d
-        ny = ry / d
-        nz = rz / d
+        inv_d = real(1.0) / d  # noqa: F821
+        nx = rx * inv_d
+        ny = ry * inv_d
+        nz = rz * inv_d
     else:
         # coincident centres: a fixed, antisymmetric normal (by index order) separates
         # the pair deterministically instead of dividing by zero
@@ -67,16 +74,14 @@ def dem_term(acc, k, j, rx, ry, rz, r2, data, mp):
     vy = vel[1, j] - vel[1, k]
     vz = vel[2, j] - vel[2, k]
     vn = vx * nx + vy * ny + vz * nz
-    tx = vx - vn * nx
-    ty = vy - vn * ny
-    tz = vz - vn * nz
-    m_eff = pair_effective_mass(data, mp, k, j)  # noqa: F821
-    eta = mp[1] + mp[2] * real(2.0) * math.sqrt(m_eff * mp[0])  # noqa: F821
-    spring = -mp[0] * (dd - d)
-    fx = spring * nx + eta * vx + mp[3] * tx + mp[4] * rx
-    fy = spring * ny + eta * vy + mp[3] * ty + mp[4] * ry
-    fz = spring * nz + eta * vz + mp[3] * tz + mp[4] * rz
-    return (acc[0] + fx, acc[1] + fy, acc[2] + fz)
+    kt = mp[3]
+    # spring and the normal part of the shear along n; dashpot and shear along v_rel
+    a = -mp[0] * (dd - d) - kt * vn
+    b = pair_damping(data, mp, k, j) + kt  # noqa: F821
+    c = mp[4]
+    return (acc[0] + a * nx + b * vx + c * rx,
+            acc[1] + a * ny + b * vy + c * ry,
+            acc[2] + a * nz + b * vz + c * rz)
 
 
 @kernel

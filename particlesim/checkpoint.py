@@ -9,6 +9,33 @@ counter-based, so the step *is* the generator state.
 A resumed run repeats the uninterrupted one bit for bit on the same backend, precision and
 thread count: the state arrays are restored exactly and nothing is recomputed (the
 velocity-Verlet forces included).
+
+File layout (HDF5; serial and MPI runs write the same layout, and either resumes the other)::
+
+    /                    attrs: format = "particlesim-checkpoint", version, step, time,
+                                precision, model, substeps, scene_source
+    /scene_toml          the scene's TOML text (str)
+    /overrides           the --set overrides applied to it (str array)
+    /state               attrs: n (live particles, all ranks together)
+    /state/<attribute>   one dataset per particle attribute, (n,) or (n, components), in the
+                         run's dtype; rows in the serial run's order (an MPI checkpoint stores
+                         them sorted by id, which is the serial order of the MPI-capable models)
+    /grid                attrs: build ("sort"/"atomic" after a fallback), max_per_cell
+                         (MPI: "sort" if any rank fell back, the largest max_per_cell)
+    /extra/<name>        model state beyond the particle arrays (checkpoint_extra)
+    /mpi                 only in checkpoints written under MPI (particlesim.mpi.checkpoint):
+        attrs            size (P), axis, g (global cells along the axis), layers,
+                         balance_count, substeps_request ("auto" or the number)
+        counts  (P,)     owned particles of each rank at the checkpoint
+        bounds  (P+1,)   the slab boundaries in global cells (load-balance state)
+        rows    (n,)     the /state row of each particle in rank order and, within a rank, in
+                         that rank's array order: rank r's particles are
+                         rows[sum(counts[:r]) : sum(counts[:r+1])]
+        grid_sort (P,), max_per_cell (P,)   each rank's grid adaptive state
+
+A serial run ignores ``/mpi``. An MPI run with the same P restores every rank's particles in
+its own order with the same slab bounds (bitwise the uninterrupted run); with another P, or
+from a serial file, it redistributes the particles (sorted by id) by a fresh decomposition.
 """
 import os
 
@@ -23,12 +50,26 @@ class CheckpointError(ValueError):
     """A file that is not a readable particlesim checkpoint; the message names the file."""
 
 
+def grid_state(sim):
+    """The grid's adaptive state as saved in ``/grid`` (None without a grid)."""
+    if sim.grid is None:
+        return None
+    return {"build": sim.grid.build_kind, "max_per_cell": sim.grid.max_per_cell}
+
+
 def save(sim, path):
     """Write ``sim``'s state to ``path`` atomically (a temporary file, then a rename)."""
+    st = sim.state
+    write(sim, path, st.to_host(), st.n, grid_state(sim), sim.checkpoint_extra())
+
+
+def write(sim, path, arrays, n, grid, extra, more=None):
+    """Write a checkpoint of ``sim``'s scene, step and time holding the particle ``arrays``
+    (name -> host array of ``n`` rows), the ``grid`` state and the model's ``extra``;
+    ``more(f)`` may add groups before the file is flushed (the MPI driver's ``/mpi``).
+    Atomic: a temporary file, fsync, then a rename."""
     path = os.fspath(path)
     tmp = f"{path}.tmp-{os.getpid()}"
-    st = sim.state
-    host = st.to_host()
     with h5py.File(tmp, "w") as f:
         f.attrs["format"] = FORMAT
         f.attrs["version"] = VERSION
@@ -42,26 +83,31 @@ def save(sim, path):
         f.create_dataset("overrides", data=np.array(list(sim.scene.overrides), dtype=object),
                          dtype=h5py.string_dtype())
         g = f.create_group("state")
-        g.attrs["n"] = st.n
-        for name, a in host.items():
+        g.attrs["n"] = n
+        for name, a in arrays.items():
             g.create_dataset(name, data=a)
-        if sim.grid is not None:
+        if grid is not None:
             gg = f.create_group("grid")
-            gg.attrs["build"] = sim.grid.build_kind
-            gg.attrs["max_per_cell"] = sim.grid.max_per_cell
-        extra = f.create_group("extra")
-        for k, v in sim.checkpoint_extra().items():
-            extra.create_dataset(k, data=v)
+            gg.attrs["build"] = grid["build"]
+            gg.attrs["max_per_cell"] = grid["max_per_cell"]
+        ex = f.create_group("extra")
+        for k, v in extra.items():
+            ex.create_dataset(k, data=v)
+        if more is not None:
+            more(f)
         f.flush()
         os.fsync(f.id.get_vfd_handle())
     os.replace(tmp, path)
 
 
-def load(path, backend="cpu", **kw):
-    """Rebuild the Simulation a checkpoint holds, on ``backend``."""
-    from .scene import scene_from_text
-    from .simulation import make_simulation
+def _str(v):
+    return v.decode() if isinstance(v, bytes) else str(v)
 
+
+def read(path, arrays=True):
+    """The contents of the checkpoint at ``path`` as a dict of host data (``state``: name ->
+    array, only with ``arrays``; ``mpi``: the ``/mpi`` group's attributes and datasets, or None).
+    Raises :class:`CheckpointError` naming the file for a missing, foreign or corrupt file."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise CheckpointError(f"{path}: no such checkpoint file")
@@ -69,33 +115,67 @@ def load(path, backend="cpu", **kw):
         f = h5py.File(path, "r")
     except OSError:
         raise CheckpointError(f"{path}: not an HDF5 file (corrupt or not a checkpoint)") from None
-    with f:
-        if f.attrs.get("format") != FORMAT:
-            raise CheckpointError(f"{path}: not a particlesim checkpoint (no '{FORMAT}' format attribute)")
-        if int(f.attrs["version"]) > VERSION:
-            raise CheckpointError(f"{path}: checkpoint version {f.attrs['version']} is newer than this "
-                                  f"particlesim ({VERSION})")
-        text = f["scene_toml"][()]
-        text = text.decode() if isinstance(text, bytes) else str(text)
-        overrides = [o.decode() if isinstance(o, bytes) else str(o) for o in f["overrides"][()]]
-        source = str(f.attrs["scene_source"])
-        scene = scene_from_text(text, source, overrides)
-        sim = make_simulation(scene, backend=backend, precision=str(f.attrs["precision"]),
-                              substeps=int(f.attrs["substeps"]), **kw)
-        g = f["state"]
-        n = int(g.attrs["n"])
-        arrays = {k: g[k][()] for k in g}
-        missing = set(sim.state.names) - set(arrays)
-        if missing:
-            raise CheckpointError(f"{path}: state lacks attributes {sorted(missing)}")
-        if "grid" in f and sim.grid is not None:
-            if f["grid"].attrs["build"] != sim.grid.build_kind:
-                sim.grid._switch_to_sort()
-            sim.grid.max_per_cell = max(sim.grid.max_per_cell, int(f["grid"].attrs["max_per_cell"]))
-            if sim.grid.slots is not None:
-                sim.grid.slots = sim.be.zeros(sim.grid.n_hash * sim.grid.max_per_cell, np.int32)
-        sim.state.set(n, **{k: arrays[k] for k in sim.state.names})
-        sim.step_count = int(f.attrs["step"])
-        sim.time = float(f.attrs["time"])
-        sim.restore_extra({k: f["extra"][k][()] for k in f["extra"]})
+    try:
+        with f:
+            if f.attrs.get("format") != FORMAT:
+                raise CheckpointError(f"{path}: not a particlesim checkpoint (no '{FORMAT}' format attribute)")
+            if int(f.attrs["version"]) > VERSION:
+                raise CheckpointError(f"{path}: checkpoint version {f.attrs['version']} is newer than this "
+                                      f"particlesim ({VERSION})")
+            out = {"path": path, "step": int(f.attrs["step"]), "time": float(f.attrs["time"]),
+                   "precision": _str(f.attrs["precision"]), "model": _str(f.attrs["model"]),
+                   "substeps": int(f.attrs["substeps"]), "source": _str(f.attrs["scene_source"]),
+                   "scene_text": _str(f["scene_toml"][()]),
+                   "overrides": [_str(o) for o in f["overrides"][()]],
+                   "n": int(f["state"].attrs["n"]), "names": sorted(f["state"])}
+            out["state"] = {k: f["state"][k][()] for k in f["state"]} if arrays else None
+            out["grid"] = ({"build": _str(f["grid"].attrs["build"]),
+                            "max_per_cell": int(f["grid"].attrs["max_per_cell"])} if "grid" in f else None)
+            out["extra"] = {k: f["extra"][k][()] for k in f["extra"]}
+            out["mpi"] = None
+            if "mpi" in f:
+                m = f["mpi"]
+                out["mpi"] = {k: (_str(v) if isinstance(v, (bytes, str)) else v.item() if hasattr(v, "item") else v)
+                              for k, v in m.attrs.items()}
+                out["mpi"].update({k: m[k][()] for k in m})
+    except CheckpointError:
+        raise
+    except (KeyError, OSError, ValueError, TypeError, AttributeError) as e:
+        raise CheckpointError(f"{path}: corrupt or incomplete checkpoint ({type(e).__name__}: {e})") from None
+    return out
+
+
+def scene_of(contents):
+    """The Scene a checkpoint was built from."""
+    from .scene import scene_from_text
+    return scene_from_text(contents["scene_text"], contents["source"], contents["overrides"])
+
+
+def apply_grid_state(sim, grid):
+    """Restore the grid's adaptive state (``read(...)["grid"]``) onto ``sim.grid``."""
+    if grid is None or sim.grid is None:
+        return
+    if grid["build"] != sim.grid.build_kind:
+        sim.grid._switch_to_sort()
+    sim.grid.max_per_cell = max(sim.grid.max_per_cell, int(grid["max_per_cell"]))
+    if sim.grid.slots is not None:
+        sim.grid.slots = sim.be.zeros(sim.grid.n_hash * sim.grid.max_per_cell, np.int32)
+
+
+def load(path, backend="cpu", **kw):
+    """Rebuild the Simulation a checkpoint holds, on ``backend``."""
+    from .simulation import make_simulation
+
+    c = read(path)
+    path = c["path"]
+    sim = make_simulation(scene_of(c), backend=backend, precision=c["precision"], substeps=c["substeps"], **kw)
+    arrays = c["state"]
+    missing = set(sim.state.names) - set(arrays)
+    if missing:
+        raise CheckpointError(f"{path}: state lacks attributes {sorted(missing)}")
+    apply_grid_state(sim, c["grid"])
+    sim.state.set(c["n"], **{k: arrays[k] for k in sim.state.names})
+    sim.step_count = c["step"]
+    sim.time = c["time"]
+    sim.restore_extra(c["extra"])
     return sim

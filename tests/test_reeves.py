@@ -230,7 +230,6 @@ def test_division_spawns_the_drawn_children_at_the_parent():
     total_children = 0
     for _ in range(30):
         h, idx = by_id(sim)
-        next0 = sim.next_id
         sim.step(1)
         h1, idx1 = by_id(sim)
         dying = [k for k in range(len(h["id"])) if h["group"][k] == 0 and h["age"][k] + dt >= h["lifetime"][k]]
@@ -242,7 +241,8 @@ def test_division_spawns_the_drawn_children_at_the_parent():
             want += int(np.floor(x))
         assert sim.last["children"] == want
         total_children += want
-        kids = [j for j, i in enumerate(h1["id"]) if i >= next0 and h1["group"][j] == 1]
+        # new children: ids not alive before the step (child ids derive from the parent's id)
+        kids = [j for j, i in enumerate(h1["id"]) if int(i) not in idx and h1["group"][j] == 1]
         assert len(kids) == want
         # each child starts on the sparks' sphere around where its parent ended
         for k in dying:

@@ -8,6 +8,17 @@ on counters that do not depend on the thread or rank that makes it:
 * division: ``ident`` = the parent's id, ``step`` = the child's index ``c`` within its
   parent, ``purpose = pbase + RV_PR_*`` with ``pbase = 64 (1 + rule)``.
 
+Ids do not depend on the rank either (so an MPI run makes the serial particles):
+
+* emission: birth ``k`` of a step gets ``id0 + k``, ``id0`` a global emission counter that
+  every rank advances by the step's (deterministic) count; a rank may create any sub-range
+  ``k0 .. k0 + m - 1`` of the births (``k0`` argument);
+* division: a child's id is its parent's id with the child's index written into the
+  parent's first free ``cb``-bit chunk above bit ``RV_ID_EMIT_BITS`` (:func:`reeves_child_shift`):
+  ``child = pid + ((c + 1) << shift)``, unique for every (parent, child) without any counter.
+  Emission ids stay below ``2**RV_ID_EMIT_BITS``; a child that would not fit in 63 bits
+  sets the error flag the host raises on.
+
 Emitter parameters are one row of ``ep`` (real, ``RV_EP_N`` columns) and ``ei`` (int64,
 ``RV_EI_N`` columns) per emitter; the host packs them (keyframes interpolated) each step.
 Attributes a scene does not allocate are passed as 1-element dummies and skipped
@@ -64,6 +75,10 @@ RV_PR_NCHILD = 8
 RV_PR_COUNT = 9       # per-step emitted count (host draw, same generator)
 RV_PR_USER = 16       # + user attribute index
 RV_PURPOSE_STRIDE = 64
+
+# -- ids ----------------------------------------------------------------------------------
+RV_ID_EMIT_BITS = 32  # emission ids are 0 .. 2**32 - 1 (with division rules); children above
+RV_ID_BITS = 63
 
 
 @device
@@ -232,47 +247,74 @@ def reeves_init(slot, seed, ident, kstep, pbase, cx, cy, cz, bvx, bvy, bvz, mr, 
 
 
 @kernel
-def k_reeves_emit(i, n0, id0, seed, step, e, pbase, ep, ei, pos, vel, ids, life, age, grp, color, alpha, size,
-                  shape, flags, keep):
-    """Birth ``i`` of emitter ``e`` this step goes to slot ``n0 + i`` with id ``id0 + i``.
+def k_reeves_emit(i, n0, k0, id0, seed, step, e, pbase, ep, ei, pos, vel, ids, life, age, grp, color, alpha,
+                  size, shape, flags, keep):
+    """Birth ``k = k0 + i`` of emitter ``e`` this step goes to slot ``n0 + i`` with id ``id0 + k``.
 
+    A run on one rank launches all births (``k0 = 0``); under MPI a rank launches its share
+    ``k0 .. k0 + m - 1``: the birth, its id and its random numbers depend on ``k`` only.
     (``pbase`` is 0; it is an argument because literal arguments to the inlined helper
     trip numba's parfor array analysis.)"""
     slot = n0 + i
-    ident = (e << 40) + i
+    k = k0 + i
+    ident = (e << 40) + k
     reeves_init(slot, seed, ident, step, pbase,  # noqa: F821
                 ep[e, RV_EP_CX], ep[e, RV_EP_CX + 1], ep[e, RV_EP_CX + 2],
                 ep[e, RV_EP_VEL], ep[e, RV_EP_VEL + 1], ep[e, RV_EP_VEL + 2],
                 ep[e, RV_EP_COLOR], ep[e, RV_EP_COLOR + 1], ep[e, RV_EP_COLOR + 2],
                 ep[e, RV_EP_ALPHA], ep[e, RV_EP_SIZE],
                 ep, e, ei, pos, vel, life, age, grp, color, alpha, size, shape, flags)
-    ids[slot] = id0 + i
+    ids[slot] = id0 + k
     keep[slot] = 1
 
 
+@device
+def reeves_child_shift(pid, cb):
+    """Bit position of parent ``pid``'s first free ``cb``-bit child chunk (above the emission bits)."""
+    mask = (1 << cb) - 1
+    sh = RV_ID_EMIT_BITS
+    while sh < RV_ID_BITS and ((pid >> sh) & mask) != 0:
+        sh += cb
+    return sh
+
+
 @kernel
-def k_reeves_child_count(i, seed, div, ids, dv, cnt):
+def k_reeves_child_count(i, seed, div, ids, dv, cnt, cb, once, divided, err):
     """cnt[i] = number of children parent i spawns this step (0 unless div[i] names a rule).
 
     ``dv[r] = [count_mean, count_variance]``: N = floor(mean + variance (2u - 1) + u'),
-    Reeves' rule with stochastic rounding, so E[N] = mean.
+    Reeves' rule with stochastic rounding, so E[N] = mean. With ``once`` (rules whose event
+    can recur), a particle divides at most once (``divided[i]`` records it). ``err[0]`` is
+    set when a child's id would not fit (index >= 2**cb or no free chunk in 63 bits).
     """
     r = div[i] - 1
     c = 0
+    if r >= 0 and once != 0:
+        if divided[i] != 0:
+            r = -1
+        else:
+            divided[i] = 1
     if r >= 0:
+        pid = ids[i]
         pb = RV_PURPOSE_STRIDE * (1 + r) + RV_PR_NCHILD
-        u0 = rand_uniform(seed, ids[i], pb, 0, 0)  # noqa: F821
-        u1 = rand_uniform(seed, ids[i], pb, 0, 1)  # noqa: F821
+        u0 = rand_uniform(seed, pid, pb, 0, 0)  # noqa: F821
+        u1 = rand_uniform(seed, pid, pb, 0, 1)  # noqa: F821
         x = dv[r, 0] + dv[r, 1] * (real(2.0) * u0 - real(1.0)) + u1  # noqa: F821
         if x > real(0.0):  # noqa: F821
             c = int(math.floor(x))  # noqa: F821
+        if c > 0:
+            sh = reeves_child_shift(pid, cb)  # noqa: F821
+            if c >= (1 << cb) or sh + cb > RV_ID_BITS:
+                atomic_max(err, 0, 1)  # noqa: F821
+                c = 0
     cnt[i] = c
 
 
 @kernel
-def k_reeves_children(i, n0, id0, seed, div, cnt, off, dvi, ep, ei, pos, vel, ids, life, age, grp, color,
+def k_reeves_children(i, n0, cb, seed, div, cnt, off, dvi, ep, ei, pos, vel, ids, life, age, grp, color,
                       alpha, size, shape, flags, keep):
-    """Parent i writes its cnt[i] children to slots n0 + off[i] + c (ids id0 + off[i] + c).
+    """Parent i writes its cnt[i] children to slots n0 + off[i] + c, ids
+    ``pid + ((c + 1) << reeves_child_shift(pid, cb))`` (derived from the parent, not from a counter).
 
     The child emitter ``e = dvi[rule]`` supplies the shape (centred on the parent), speed,
     direction cone, lifetime and spreads; velocity adds ``inherit_velocity`` times the parent's,
@@ -305,19 +347,20 @@ def k_reeves_children(i, n0, id0, seed, div, cnt, off, dvi, ep, ei, pos, vel, id
     bvy = f * vel[1, i] + ep[e, RV_EP_VEL + 1]
     bvz = f * vel[2, i] + ep[e, RV_EP_VEL + 2]
     pid = ids[i]
+    sh = reeves_child_shift(pid, cb)  # noqa: F821
     o = n0 + off[i]
     for c in range(m):
         slot = o + c
         reeves_init(slot, seed, pid, c, pb, cx, cy, cz, bvx, bvy, bvz, mr, mg, mb, ma, ms,  # noqa: F821
                     ep, e, ei, pos, vel, life, age, grp, color, alpha, size, shape, flags)
-        ids[slot] = id0 + off[i] + c
+        ids[slot] = pid + ((c + 1) << sh)
         keep[slot] = 1
 
 
 @kernel
-def k_reeves_user_emit(i, n0, seed, step, e, pbase, u, up, ud, arr):
-    """User attribute ``u`` of birth i of emitter e: up[e, u] = [mean, spread, min, max]."""
-    ident = (e << 40) + i
+def k_reeves_user_emit(i, n0, k0, seed, step, e, pbase, u, up, ud, arr):
+    """User attribute ``u`` of birth k0 + i of emitter e (slot n0 + i): up[e, u] = [mean, spread, min, max]."""
+    ident = (e << 40) + k0 + i
     arr[n0 + i] = reeves_draw(ud[e, u], up[e, u, 0], up[e, u, 1], up[e, u, 2], up[e, u, 3],  # noqa: F821
                               seed, ident, pbase + RV_PR_USER + u, step, 0)
 

@@ -10,12 +10,21 @@ One step::
     emit      per emitter: N = floor(mean + variance (2u - 1) + u') births (host scalars from the
               counter-based generator); k_reeves_emit writes slots n .. n+N-1, ids next_id + k
     dynamics  k_reeves_step: forces, ground bounce, age, attribute changes, keep / division flags
-    divide    k_reeves_child_count, prefix sum (tiles), k_reeves_children appends after n
+    divide    k_reeves_child_count, prefix sum (tiles), k_reeves_children appends after n; a
+              child's id derives from its parent's id and its index (no counter)
     compact   ParticleState.compact(keep): stable removal of the dead
+    exchange  compute_forces(): no force pass (the particles do not interact); the hook the
+              MPI driver wraps to migrate particles that left the rank's slab
+
+Under MPI (``self.mpi`` set by :class:`~particlesim.mpi.driver.MPISimulation`) every rank
+computes every emitter's count (the same numbers), advances ``next_id`` by it, and creates
+the births ``k`` of its share ``N r / P .. N (r + 1) / P``: a birth's id, random numbers and
+attributes depend on ``k`` and the step only, children on their parent only, so the union
+over the ranks is the serial set for every P, with no communication for ids.
 
 Host work per step is per emitter and per phase, never per particle; the device values the
-host reads are two scalars (the children total, when there are division rules, and the
-kept count inside ``compact``).
+host reads are the kept count inside ``compact`` and, when there are division rules, the
+children total and the child-id overflow flag.
 """
 import math
 
@@ -26,7 +35,7 @@ from ..kernels import emitters as E
 from ..kernels import lifecycle as L
 from .. import rng
 from ..scene import SceneError, Scene, load_scene
-from ..simulation import Simulation, register_model
+from ..simulation import Simulation, SimulationError, register_model
 from ..state import ParticleState, register_attribute
 from ..timing import PhaseTimer
 
@@ -37,6 +46,7 @@ register_attribute("alpha", 1)        # opacity in [0, 1] (transparency = 1 - al
 register_attribute("size", 1)         # length
 register_attribute("shape", 1, np.int32)   # 0 point, 1 blob, 2 streak
 register_attribute("group", 1, np.int32)   # emitter (group) index: selects the dynamics rules
+register_attribute("divided", 1, np.int32)  # 1 once divided (only with alpha/brightness division events)
 
 OPTIONAL = ("color", "alpha", "size", "shape")
 _GEN = {"point": E.RV_GEN_POINT, "sphere": E.RV_GEN_SPHERE, "box": E.RV_GEN_BOX, "disc": E.RV_GEN_DISC,
@@ -274,6 +284,10 @@ class ReevesSimulation(Simulation):
         self.use = tuple(a for a in OPTIONAL if a in at["use"])
         self.users = tuple(at["user"])
         names = ("pos", "vel", "id", "age", "lifetime", "group") + self.use
+        # a division event that can recur (alpha / brightness ramps that rise again) divides once
+        self._once = any(dv["event"] in ("alpha", "brightness") for dv in scene["division"])
+        if self._once:
+            names += ("divided",)
         for u in self.users:
             register_attribute(user_attribute(u), 1)
             names += (user_attribute(u),)
@@ -339,6 +353,11 @@ class ReevesSimulation(Simulation):
             dv[r] = rule["count_mean"], rule["count_variance"]
             dvi[r] = self.enames.index(rule["children"])
         self.nrules = len(rules)
+        # child ids: the child index (+1) lives in a cb-bit chunk of the id (kernels/emitters.py)
+        bound = max([int(math.ceil(rule["count_mean"] + abs(rule["count_variance"]) + 1)) for rule in rules],
+                    default=1)
+        self.child_bits = max(1, bound.bit_length())
+        self._err = be.zeros(1, np.int32)
         self.gp, self.gi = be.asarray(gp, dt), be.asarray(gi, np.int64)
         self.dv, self.dvi = be.asarray(dv, dt), be.asarray(dvi, np.int64)
 
@@ -506,30 +525,51 @@ class ReevesSimulation(Simulation):
                 st["shape"] if "shape" in u else self._dummy_int)
 
     # -- the step ------------------------------------------------------------------------------
+    def _share(self, m):
+        """(k0, k1): the births 0 .. m-1 of one emitter this rank creates (all of them on one rank)."""
+        mpi = getattr(self, "mpi", None)
+        if mpi is None or mpi.size == 1:
+            return 0, m
+        return m * mpi.rank // mpi.size, m * (mpi.rank + 1) // mpi.size
+
+    def compute_forces(self, *args, **kw):
+        """No force pass: Reeves particles do not interact. The hook the MPI driver wraps (called
+        once per step, after compaction) to migrate the particles that left the rank's slab."""
+
     def _step_once(self):
         st, ks, be = self.state, self.ks, self.be
         s, t = self.step_count, self.step_count * self.dt
+        self._ensure_capacity(st.n)  # the state may have grown outside the step (migration)
         if self._keyframed:
             self._upload_emitters(t)
         else:
             self.rates = self._rates(t)
         counts = [emission_count(self.seed, e, s, m, v) if m > 0 or v > 0 else 0
                   for e, (m, v) in enumerate(self.rates)]
-        births = sum(counts)
+        total = sum(counts)
+        if self.nrules and self.next_id + total > (1 << E.RV_ID_EMIT_BITS):
+            raise SimulationError(f"step {s}: emission id {self.next_id + total - 1} needs more than "
+                                  f"{E.RV_ID_EMIT_BITS} bits (with [[division]] rules children take the "
+                                  "higher id bits)")
+        shares = [self._share(m) for m in counts]
+        births = sum(k1 - k0 for k0, k1 in shares)
         with self.timer.phase("emit"):
-            if births:
+            if total:
                 self._ensure_capacity(st.n + births)
                 pos, vel, ids, life, age, grp, color, alpha, size, shape = self._arrays()
                 n0 = st.n
                 for e, m in enumerate(counts):
-                    if m == 0:
-                        continue
-                    ks.launch("k_reeves_emit", m, n0, self.next_id, self.seed, s, e, 0, self.ep, self.ei, pos, vel,
-                              ids, life, age, grp, color, alpha, size, shape, self.flags, self.keep)
-                    for u, name in enumerate(self.users):
-                        ks.launch("k_reeves_user_emit", m, n0, self.seed, s, e, 0, u, self.up, self.ud,
-                                  st[user_attribute(name)])
-                    n0 += m
+                    k0, k1 = shares[e]
+                    if k1 > k0:
+                        ks.launch("k_reeves_emit", k1 - k0, n0, k0, self.next_id, self.seed, s, e, 0, self.ep,
+                                  self.ei, pos, vel, ids, life, age, grp, color, alpha, size, shape, self.flags,
+                                  self.keep)
+                        for u, name in enumerate(self.users):
+                            ks.launch("k_reeves_user_emit", k1 - k0, n0, k0, self.seed, s, e, 0, u, self.up,
+                                      self.ud, st[user_attribute(name)])
+                        if self._once:
+                            ks.launch("k_put_scalar", k1 - k0, self._zeros_int(k1 - k0), st["divided"], n0)
+                        n0 += k1 - k0
                     self.next_id += m
                 st.n = n0
         n = st.n
@@ -550,10 +590,19 @@ class ReevesSimulation(Simulation):
             total = st.n
             kept = st.compact(self.keep)
         self.last = {"births": births, "deaths": total - kept, "children": children}
+        self.compute_forces()
+
+    def _zeros_int(self, m):
+        z = getattr(self, "_zi", None)
+        if z is None or z.shape[0] < m:
+            z = self._zi = self.be.zeros(max(m, 64), np.int32)
+        return z
 
     def _divide(self, n):
         st, ks, be = self.state, self.ks, self.be
-        ks.launch("k_reeves_child_count", n, self.seed, self.div, st["id"], self.dv, self.cnt)
+        divided = st["divided"] if self._once else self._dummy_int
+        ks.launch("k_reeves_child_count", n, self.seed, self.div, st["id"], self.dv, self.cnt, self.child_bits,
+                  1 if self._once else 0, divided, self._err)
         tile = max(64, -(-n // 256))
         nt = -(-n // tile)
         sums = be.zeros(nt + 1, np.int64)
@@ -561,17 +610,22 @@ class ReevesSimulation(Simulation):
         ks.launch("k_scan_exclusive", 1, sums, nt)
         ks.launch("k_reeves_tile_offsets", nt, self.cnt, n, tile, sums, self.off)
         c = int(be.to_host(sums[nt:nt + 1])[0])
+        if int(be.to_host(self._err)[0]):
+            raise SimulationError(f"step {self.step_count}: a division child's id does not fit in 63 bits "
+                                  f"(too many generations of division at {self.child_bits} bits per child index "
+                                  f"above the {E.RV_ID_EMIT_BITS} emission bits)")
         if c == 0:
             return 0
         self._ensure_capacity(n + c)
         pos, vel, ids, life, age, grp, color, alpha, size, shape = self._arrays()
-        ks.launch("k_reeves_children", n, n, self.next_id, self.seed, self.div, self.cnt, self.off, self.dvi,
+        ks.launch("k_reeves_children", n, n, self.child_bits, self.seed, self.div, self.cnt, self.off, self.dvi,
                   self.ep, self.ei, pos, vel, ids, life, age, grp, color, alpha, size, shape, self.flags, self.keep)
         for u, name in enumerate(self.users):
             ks.launch("k_reeves_user_children", n, n, self.seed, self.div, self.cnt, self.off, self.dvi, ids, u,
                       self.up, self.ud, self.uinherit, st[user_attribute(name)])
+        if self._once:
+            ks.launch("k_put_scalar", c, self._zeros_int(c), st["divided"], n)
         st.n = n + c
-        self.next_id += c
         return c
 
     def has_energy_source(self):

@@ -74,20 +74,18 @@ class _NullWriter:
         pass
 
 
+#: models whose step runs its neighbour pass (or, for Reeves, its once-per-step exchange point)
+#: in ``compute_forces`` and keeps its per-particle data in state attributes
+MPI_MODELS = ("dem", "boids", "reeves")
+
+
 def check_model_support(scene, size):
-    """Refuse (clearly) a model that cannot run across ranks yet; never a silently wrong run."""
+    """Refuse (clearly) a model that cannot run across ranks; never a silently wrong run."""
     model = scene["scene"]["model"]
-    if size == 1 or model == "dem":
+    if size == 1 or model in MPI_MODELS:
         return
-    if model == "boids" and scene["boids"]["rules"] == "reynolds":
-        return
-    why = {"boids": "the Vicsek rules build the grid outside compute_forces and keep a scratch array "
-                    "sized to the initial count",
-           "reeves": "emitters and division create particles on every rank (births must be split "
-                     "between ranks, division ids need a P-independent scheme: particlesim.mpi.ids)"}
-    raise NotImplementedError(f"model {model!r} does not run under MPI with {size} ranks yet: "
-                              f"{why.get(model, 'its step is not routed through compute_forces')}; "
-                              "see docs/mpi.md (Models). Run it with one rank.")
+    raise NotImplementedError(f"model {model!r} does not run under MPI with {size} ranks: its step is not "
+                              "routed through compute_forces; see docs/mpi.md (Models). Run it with one rank.")
 
 
 class MPISimulation:
@@ -159,6 +157,7 @@ class MPISimulation:
                 if hasattr(sim, name):
                     setattr(sim, name, self._collective_call(getattr(sim, name)))
             # keep this rank's particles (they are in id order) and balance the initial load
+            self.migrator._scratch(max(st.n, 1))  # a model may start empty (Reeves)
             self.migrator.classify(0, st.n)
             keep = (be.to_host(self.migrator.owners)[:st.n] == self.rank).astype(np.int32)
             st.compact(be.asarray(keep, np.int32))
@@ -388,18 +387,47 @@ class MPISimulation:
         st.set(len(full["id"]), **full)
         saved = sim.state
         sim.state = st  # the rank's grid is the serial lattice: it serves the whole state too
+        last = getattr(self, "_last_sum", None)
+        saved_last = getattr(sim, "last", None)
+        if last is not None:
+            sim.last = last  # the model's per-step event counts, summed over the ranks
         try:
             return fn()
         finally:
             sim.state = saved
+            if last is not None:
+                sim.last = saved_last
+
+    def _sum_last(self):
+        """The model's last-step event counts (``sim.last``: births, deaths, children) summed over
+        the ranks, for the root's observables. Collective."""
+        last = getattr(self.sim, "last", None)
+        self._last_sum = None
+        if isinstance(last, dict) and self.size > 1:
+            self._last_sum = {k: self.comm.allreduce(v) for k, v in last.items()}
 
     def _root_observables(self, full):
         return self._on_full_state(full, self.sim.observables)
 
     def observables(self):
         full = self.gather()
+        self._sum_last()
         obs = self._root_observables(full) if self.rank == 0 else None
         return self.comm.bcast(obs, root=0)
+
+    # -- checkpoints (particlesim.mpi.checkpoint) -------------------------------------------------
+    def save_checkpoint(self, path):
+        """Gather every rank's particles to rank 0, which writes the serial checkpoint layout plus
+        ``/mpi`` (atomically); returns on every rank once the file is complete. Collective."""
+        from . import checkpoint
+        checkpoint.save(self, path)
+
+    @classmethod
+    def from_checkpoint(cls, path, backend="cpu", comm=None, **kw):
+        """Resume a checkpoint (serial or MPI, any P) on ``comm``: same P gives each rank its own
+        particles back (bitwise continuation); another P redistributes them. Collective."""
+        from . import checkpoint
+        return checkpoint.load(path, backend, comm=comm, **kw)
 
     # -- output ------------------------------------------------------------------------------------
     def open_writer(self, path, overwrite=False):
@@ -416,6 +444,7 @@ class MPISimulation:
     def write_frame(self, writer):
         """Gather every attribute to rank 0 (sorted by id) and let the model write its serial frame."""
         full = self.gather()
+        self._sum_last()
         if self.rank == 0:
             self._on_full_state(full, lambda: self.sim.write_frame(writer))
 

@@ -312,7 +312,10 @@ class BoidsSimulation(Simulation):
         return {"pos": st["pos"], "vel": st["vel"] if vel is None else vel}
 
     def compute_forces(self, vel=None):
-        """Reynolds: force = mass * the prioritised steering acceleration at the current state."""
+        """Reynolds: force = mass * the prioritised steering acceleration at the current state.
+        Vicsek: the new velocities (:meth:`_vicsek_pass`). The MPI driver wraps this pass."""
+        if self.rules == "vicsek":
+            return self._vicsek_pass()
         st = self.state
         grid, order, data = self.grid.build(st.n, self._grid_arrays(vel), self.timer)
         with self.timer.phase("collide"):
@@ -330,13 +333,21 @@ class BoidsSimulation(Simulation):
                                self.spheres, self.path, self.bp, self.bi, self.grid.gp, self.grid.gi,
                                self.ip, self.bc)
             return
+        self.compute_forces()
+        with self.timer.phase("integrate"):
+            self.ks.launch("k_vicsek_move", st.n, st["pos"], st["vel"], self._newvel, st["radius"],
+                           st["heading"], st["up"], st["side"], self.bp, self.ip, self.bc)
+
+    def _vicsek_pass(self):
+        """Vicsek neighbour pass: ``_newvel[:, i]`` = the new velocity of boid i (sized by the state's
+        capacity: under MPI the ghosts follow the owned boids and are in the pass too)."""
+        st = self.state
+        if self._newvel.shape[1] < st.capacity:
+            self._newvel = self.be.zeros((3, st.capacity), self.dtype)
         grid, order, data = self.grid.build(st.n, self._grid_arrays(), self.timer)
         with self.timer.phase("collide"):
             self.grid.ks.launch("k_vicsek_heading", st.n, self.grid.gp, self.grid.gi, grid, order, data,
                                 self.mp, self.bp, self.bi, st["id"], self.step_count, self._newvel)
-        with self.timer.phase("integrate"):
-            self.ks.launch("k_vicsek_move", st.n, st["pos"], st["vel"], self._newvel, st["radius"],
-                           st["heading"], st["up"], st["side"], self.bp, self.ip, self.bc)
 
     # -- observables ---------------------------------------------------------------------------
     def _nn_kernel_set(self):

@@ -22,10 +22,15 @@ run: $(STAMP)
 	mkdir -p out
 	$(VENV)/bin/particlesim run cube --out out/cube.h5 --overwrite --render out/cube.png
 
+# The serial suite, then the MPI suite under every rank count the slab decomposition is
+# tested with. Compiled kernels are cached on disk (particlesim/backend/cache.py), so the
+# ranks and the later rank counts load what the earlier runs compiled.
+MPI_RANKS ?= 1 2 3 4
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile tests
-	OMPI_MCA_mpi_yield_when_idle=1 $(VENV)/bin/mpirun --oversubscribe -n 2 \
-	    $(PY) -m pytest -q -p no:cacheprovider tests/mpi
+	for p in $(MPI_RANKS); do echo "== mpirun -n $$p"; OMPI_MCA_mpi_yield_when_idle=1 \
+	    $(VENV)/bin/mpirun --oversubscribe -n $$p $(PY) -m pytest -q -p no:cacheprovider tests/mpi \
+	    || exit 1; done
 
 bench: $(STAMP)
 	$(PY) -m particlesim.benchmarks
@@ -33,8 +38,8 @@ bench: $(STAMP)
 clean:
 	rm -rf $(VENV) out .pytest_cache
 
-# The MPI suite at every rank count the slab decomposition is tested with (P = 1 runs in `test`).
-MPIRUN := $(VENV)/bin/mpirun
+# Only the MPI suite (e.g. `make test-mpi MPI_RANKS="2 8"`).
 test-mpi: $(STAMP)
-	for p in 2 3 4; do OMPI_MCA_mpi_yield_when_idle=1 $(MPIRUN) --oversubscribe -n $$p \
-	    $(PY) -m pytest -q -p no:cacheprovider tests/mpi || exit 1; done
+	for p in $(MPI_RANKS); do echo "== mpirun -n $$p"; OMPI_MCA_mpi_yield_when_idle=1 \
+	    $(VENV)/bin/mpirun --oversubscribe -n $$p $(PY) -m pytest -q -p no:cacheprovider tests/mpi \
+	    || exit 1; done

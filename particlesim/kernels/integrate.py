@@ -88,13 +88,8 @@ def k_verlet_drift_predict(i, pos, vel, force, inv_mass, radius, ip, bc, vpred):
     """Velocity Verlet, first half, plus ``vpred = v_n + a_n dt``: the full-step velocity
     predicted to second order, for velocity-dependent forces (dashpot, shear). Using the
     half-step velocity there instead makes strongly damped contacts first-order in dt."""
-    dt = ip[0]
-    half = dt * real(0.5)  # noqa: F821
-    for a in range(3):
-        acc = force[a, i] * inv_mass[i] + ip[1 + a]
-        vel[a, i] += acc * half
-        pos[a, i] += vel[a, i] * dt
-    apply_boundaries(i, pos, vel, radius, ip, bc)
+    k_verlet_drift(i, pos, vel, force, inv_mass, radius, ip, bc)  # noqa: F821 (a kernel is a device function too)
+    half = ip[0] * real(0.5)  # noqa: F821
     for a in range(3):
         vpred[a, i] = vel[a, i] + (force[a, i] * inv_mass[i] + ip[1 + a]) * half
 

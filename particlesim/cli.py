@@ -60,7 +60,11 @@ def cmd_run(a):
         if a.scene is not None or a.set:
             return _fail("--resume takes the scene from the checkpoint; do not give a scene or --set")
         try:
-            sim = Simulation.from_checkpoint(a.resume, backend=a.backend)
+            if _mpi_size() > 1:  # every rank resumes its part (particlesim.mpi.checkpoint)
+                from .mpi.driver import MPISimulation
+                sim = MPISimulation.from_checkpoint(a.resume, backend=a.backend)
+            else:
+                sim = Simulation.from_checkpoint(a.resume, backend=a.backend)
         except CheckpointError as e:
             return _fail(str(e))
         scene = sim.scene
@@ -78,22 +82,33 @@ def cmd_run(a):
         err = check_run_render(a.render, out, a.overwrite)
         if err:
             return _fail(err)
+    from .render.live import plan as plan_live_frames
+    live_plan, err = plan_live_frames(a, scene)  # --render-every K --frames DIR [--movie] (particlesim.render.live)
+    if err:
+        return _fail(err)
     if sim is None and _mpi_size() > 1:
         # under mpirun with several ranks: the slab decomposition (particlesim.mpi, docs/mpi.md)
-        if a.checkpoint_every:
-            return _fail("--checkpoint-every is not supported under MPI yet (run with one rank)")
         from .mpi.driver import MPISimulation
         sim = MPISimulation(scene, backend=a.backend, precision=a.precision, substeps=a.substeps)
-    elif _mpi_size() > 1:
-        return _fail("--resume is not supported under MPI yet (run with one rank)")
     if sim is None:
         sim = make_simulation(scene, backend=a.backend, precision=a.precision, substeps=a.substeps)
     steps = total - sim.step_count
     if steps < 0:
         return _fail(f"--steps {total}: the checkpoint is already at step {sim.step_count}")
+    live = None
+    if live_plan is not None:
+        from .render import RenderError
+        from .render.live import LiveRenderer
+        try:
+            live = LiveRenderer(sim, live_plan)
+        except RenderError as e:
+            return _fail(str(e))
     writer = None
     if out:
-        if a.resume:
+        if a.resume and _mpi_size() > 1:
+            from .mpi.checkpoint import open_resume_writer
+            writer = open_resume_writer(sim, out)  # rank 0 appends, as below
+        elif a.resume:
             from .io import TrajectoryWriter
             # frames after the checkpoint (written before a crash) are dropped, then re-made
             writer = TrajectoryWriter(out, n_capacity=sim.state.n, append=True,
@@ -108,7 +123,8 @@ def cmd_run(a):
         chunk = a.checkpoint_every or steps
         while done < steps:
             k = min(chunk, steps - done)
-            sim.run(k, writer=writer, every=every, progress=lambda d, t: progress(done + d, steps))
+            (live.run if live is not None else sim.run)(k, writer=writer, every=every,
+                                                        progress=lambda d, t: progress(done + d, steps))
             done += k
             if a.checkpoint_every:
                 sim.save_checkpoint(ckpt)
@@ -136,9 +152,13 @@ def cmd_run(a):
         print(f"output     {out} ({writer.n_frames} frames every {every} steps)")
     if a.checkpoint_every:
         print(f"checkpoint {ckpt} (step {sim.step_count})")
+    if live is not None:
+        line = live.finish()
+        if line:
+            print(line)
     if a.render:
         from .render.command import render_after_run
-        render_after_run(a.render, out)
+        render_after_run(a.render, out, a)
     return 0
 
 
@@ -203,6 +223,12 @@ def build_parser():
     r.add_argument("--checkpoint", metavar="FILE", help="checkpoint path (default: OUT.ckpt.h5)")
     r.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from a checkpoint")
     r.add_argument("--render", metavar="PNG", help="also write a picture of the final frame")
+    r.add_argument("--render-every", type=int, metavar="K", help="draw a picture every K steps during the run")
+    r.add_argument("--frames", metavar="DIR", help="directory of the --render-every pictures (frame_<step>.png)")
+    r.add_argument("--movie", metavar="GIF", help="assemble the --render-every pictures into a .gif/.mp4")
+    r.add_argument("--fps", type=float, help="--movie frames per second (default 10)")
+    from .render.command import add_render_options
+    add_render_options(r)
     r.set_defaults(func=cmd_run)
     s = sub.add_parser("scenes", help="list the built-in scenes")
     s.set_defaults(func=cmd_scenes)

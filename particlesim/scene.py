@@ -461,6 +461,38 @@ SCHEMA["mpi"] = {
 }
 
 
+def _exposure(v):
+    """A positive exposure factor or "auto"."""
+    if v == "auto":
+        return v
+    v = _num(v)
+    if v <= 0:
+        raise ValueError(f"must be a positive number or 'auto', got {v:g}")
+    return v
+
+
+# pictures (particlesim.render): frames drawn during a run every `every` steps into the
+# directory `frames` (and a `movie` of them), and the camera that `particlesim render` of this
+# scene's trajectories uses; picture keys left out take the renderer's defaults (docs/rendering.md)
+SCHEMA["render"] = {
+    "every": (integer(1), None),
+    "frames": (string, None),
+    "movie": (string, None),
+    "fps": (positive, None),
+    "width": (integer(1), None),
+    "height": (integer(1), None),
+    "camera": (choice("perspective", "orthographic"), None),
+    "eye": (vec3, None),
+    "look_at": (vec3, None),
+    "up": (vec3, None),
+    "fov": (positive, None),
+    "view_height": (positive, None),
+    "footprint": (choice("gaussian", "disc", "sphere"), None),
+    "exposure": (_exposure, None),
+    "gain": (nonneg, None),
+}
+
+
 def _validate_entry(source, where, keys, given):
     for key in given:
         if key not in keys:

@@ -69,24 +69,28 @@ def boids_in_view(vr, v2r2, c):
 
 @device
 def boids_init(k, data, mp):
+    """The sums start at zero; the boid's own velocity and |v|^2 ride along in the accumulator
+    (read once per boid, not once per candidate pair)."""
     z = real(0.0)  # noqa: F821
-    return (z, z, z, z, z, z, z, z, z, z, z, z)
-
-
-@device
-def boids_term(acc, k, j, rx, ry, rz, r2, data, mp):
-    """acc = (separation sum (3), n_sep, velocity sum (3), n_ali, offset sum (3), n_coh)."""
     vel = data[1]
     vkx = vel[0, k]
     vky = vel[1, k]
     vkz = vel[2, k]
+    v2 = vkx * vkx + vky * vky + vkz * vkz
+    return (z, z, z, z, z, z, z, z, z, z, z, z, vkx, vky, vkz, v2)
+
+
+@device
+def boids_term(acc, k, j, rx, ry, rz, r2, data, mp):
+    """acc = (separation sum (3), n_sep, velocity sum (3), n_ali, offset sum (3), n_coh,
+    then the boid's own v (3) and |v|^2, constant over the pairs)."""
+    vel = data[1]
+    sx, sy, sz, sn, ax, ay, az, an, cx, cy, cz, cn, vkx, vky, vkz, v2 = acc
     c = mp[3]
     if c > real(-1.0):  # noqa: F821
         vr = vkx * rx + vky * ry + vkz * rz
-        v2 = vkx * vkx + vky * vky + vkz * vkz
         if not boids_in_view(vr, v2 * r2, c):
             return acc
-    sx, sy, sz, sn, ax, ay, az, an, cx, cy, cz, cn = acc
     one = real(1.0)  # noqa: F821
     if r2 < mp[0]:
         if r2 > real(0.0):  # noqa: F821
@@ -108,7 +112,7 @@ def boids_term(acc, k, j, rx, ry, rz, r2, data, mp):
         cy += ry
         cz += rz
         cn += one
-    return (sx, sy, sz, sn, ax, ay, az, an, cx, cy, cz, cn)
+    return (sx, sy, sz, sn, ax, ay, az, an, cx, cy, cz, cn, vkx, vky, vkz, v2)
 
 
 # -- steering ------------------------------------------------------------------------------
@@ -215,7 +219,7 @@ def k_boids_steer(i, gp, gi, grid, order, data, mp, bp, bi, spheres, planes, pat
                   inv_mass, radius, force):
     """force[:, owner(i)] = mass * the prioritised steering acceleration of entry i."""
     acc = neighbour_sum(i, gp, gi, grid, data, mp)  # noqa: F821
-    sx, sy, sz, sn, avx, avy, avz, an, cx, cy, cz, cn = acc
+    sx, sy, sz, sn, avx, avy, avz, an, cx, cy, cz, cn, vkx, vky, vkz, v2 = acc
     o = grid_owner(order, i)  # noqa: F821
     pos = data[0]
     vel = data[1]

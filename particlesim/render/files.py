@@ -27,7 +27,10 @@ def _open(path):
 
 
 def _scene_table(traj):
-    text = traj.scene_text
+    return _table_of_text(traj.scene_text)
+
+
+def _table_of_text(text):
     if not text:
         return {}
     try:
@@ -38,7 +41,13 @@ def _scene_table(traj):
 
 def scene_defaults(traj):
     """(particle radius or None, up vector) from the scene stored in the trajectory."""
-    sc = _scene_table(traj)
+    return text_defaults(traj.scene_text)
+
+
+def text_defaults(text):
+    """(particle radius or None, up vector) from scene TOML text (what a trajectory stores):
+    the renderer's defaults, shared by ``particlesim render`` and the frames drawn during a run."""
+    sc = _table_of_text(text)
     radius = sc.get("particles", {}).get("radius") if isinstance(sc.get("particles"), dict) else None
     up = np.array([0.0, 1.0, 0.0])
     g = sc.get("scene", {}).get("gravity") if isinstance(sc.get("scene"), dict) else None
@@ -72,6 +81,24 @@ def default_camera(traj, width, height, kind="perspective", up=None):
     if up is None:
         up = scene_defaults(traj)[1]
     return Camera.fit(lo, hi, kind=kind, up=up, aspect=width / height)
+
+
+def framing_camera(lo, hi, width, height, up_default, kind="perspective", eye=None, look_at=None, up=None,
+                   fov=None, view_height=None):
+    """The camera of the picture settings: :meth:`Camera.fit` to the box ``[lo, hi]`` (``up``
+    against gravity by default), with any of eye / look_at / up / fov / view_height replaced.
+    Returns None when nothing is set (the callers then frame the box themselves, the same way)."""
+    if eye is None and look_at is None and up is None and kind == "perspective" and fov is None \
+            and view_height is None:
+        return None
+    base = Camera.fit(lo, hi, kind=kind, up=up if up is not None else up_default, aspect=width / height)
+    try:
+        return Camera(kind, eye if eye is not None else base.position,
+                      look_at if look_at is not None else base.look_at,
+                      up if up is not None else base.up, fov=35.0 if fov is None else fov,
+                      view_height=view_height or base.view_height)
+    except ValueError as e:
+        raise RenderError(str(e)) from None
 
 
 def _field(data, name, n, comps, path, k):
@@ -126,7 +153,15 @@ class FrameSource:
         if heading_field is not None and heading_field not in names:
             self.traj.close()
             raise RenderError(f"{self.path}: no heading field {heading_field!r}; fields: {', '.join(names)}")
-        self.heading_field = heading_field or next((f for f in HEADING_FIELDS if f in names), None)
+        if heading_field is None:
+            # the first direction field with 3 components (boids' 'orientation' is a quaternion)
+            heading_field = next((f for f in HEADING_FIELDS if f in names and self._components(f) == 3), None)
+        elif self._components(heading_field) != 3:
+            comps = self._components(heading_field)
+            self.traj.close()
+            raise RenderError(f"{self.path}: heading field {heading_field!r} has "
+                              f"{comps} components per particle, expected 3")
+        self.heading_field = heading_field
         radius, self.up = scene_defaults(self.traj)
         if size is None:
             if radius is None:
@@ -136,6 +171,12 @@ class FrameSource:
         if not (float(size) >= 0 and math.isfinite(float(size))):
             raise RenderError(f"particle size must be a finite number >= 0, got {size}")
         self.size = float(size)
+
+    def _components(self, name):
+        if self.traj.n_frames == 0:
+            return 3
+        a = np.asarray(self.traj.frame(0, (name,))[name])
+        return int(np.prod(a.shape[1:])) if a.ndim > 1 else 1
 
     @property
     def n_frames(self):
@@ -201,7 +242,10 @@ def _render_attrs(renderer, attrs, camera, opts, exposure, operator, box=None):
     """Clear, splat one frame's particles, and (with ``box`` = (lo, hi)) its edges; returns
     the exposure (computed from the particles alone when 'auto')."""
     rd = renderer.dtype
-    cast = lambda a: None if a is None else np.ascontiguousarray(a, dtype=rd)  # noqa: E731
+    # host arrays are cast to the renderer's precision; backend arrays (a running state) are
+    # passed as they are (the caller made them float32)
+    cast = lambda a: None if a is None else (np.ascontiguousarray(a, dtype=rd)  # noqa: E731
+                                             if isinstance(a, (np.ndarray, list, tuple)) else a)
     o = dict(opts)
     if not attrs["has_shape"] and o.get("shutter", 0.0) > 0.0:
         o["motion_blur"] = True  # no per-particle shapes in the file: --shutter blurs all

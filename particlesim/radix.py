@@ -17,6 +17,9 @@ class RadixSorter:
 
     def __init__(self, backend, ks, capacity):
         self.be, self.ks = backend, ks
+        # digit width: a CPU tile's histogram of 2^11 counters stays in L1, and fewer passes
+        # mean fewer scatters; a GPU has one tile per 256 elements, whose histograms must stay small
+        self.max_bits = 11 if backend.name == "cpu" else 8
         self.capacity = 0
         self.reserve(capacity)
 
@@ -36,7 +39,7 @@ class RadixSorter:
         self.vals2 = self.be.empty(capacity, np.int32)
         ntiles = -(-capacity // self._tile(capacity)) + 1
         self.hist = self.be.empty(256 * max(ntiles, 64), np.int32)
-        self.totals = self.be.empty(257, np.int32)
+        self.totals = self.be.empty((1 << self.max_bits) + 1, np.int32)
 
     def sort(self, keys, vals, n, nbits):
         """Sort the first ``n`` pairs by the low ``nbits`` bits of ``keys``.
@@ -48,7 +51,7 @@ class RadixSorter:
         if n <= 1 or nbits <= 0:
             return keys, vals
         self.reserve(n)
-        passes = math.ceil(nbits / 8)
+        passes = math.ceil(nbits / self.max_bits)
         bits = math.ceil(nbits / passes)
         mask = (1 << bits) - 1
         tile = self._tile(n)

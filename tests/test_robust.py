@@ -47,8 +47,6 @@ def _run_cli(args, **kw):
 
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     common = ["--set", "particles.count=150", "--precision", "float64", "--every", "10"]
-    full = tmp_path / "full.h5"
-    assert main(["run", "cube", "--steps", "400", "--out", str(full), *common]) == 0   # in-process reference
     out, ck = tmp_path / "killed.h5", tmp_path / "killed.ckpt"
     p = _run_cli(["run", "cube", "--steps", "100000", "--out", str(out), "--checkpoint", str(ck),
                   "--checkpoint-every", "50", *common])
@@ -61,7 +59,14 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     with Trajectory(str(out)) as t:       # the killed file opens, with complete frames only
         assert t.n_frames >= 1
         assert np.all(np.diff(t.steps) > 0)
-    r = _run_cli(["run", "--resume", str(ck), "--steps", "400", "--out", str(out), "--every", "10"])
+    with h5py.File(ck, "r") as f:
+        ck_step = int(f.attrs["step"])
+    # the run's speed decides how far it got (compiled kernels may come from the cache):
+    # resume to a fixed distance past the checkpoint and compare with an uninterrupted run
+    target = ck_step + 200
+    full = tmp_path / "full.h5"
+    assert main(["run", "cube", "--steps", str(target), "--out", str(full), *common]) == 0
+    r = _run_cli(["run", "--resume", str(ck), "--steps", str(target), "--out", str(out), "--every", "10"])
     assert r.wait() == 0, r.stderr.read().decode()
     with Trajectory(str(out)) as t, Trajectory(str(full)) as f:
         assert list(t.steps) == list(f.steps)            # no duplicated or missing frames

@@ -332,6 +332,27 @@ def render_trajectory_frame(h5path, png_path, frame=-1, overwrite=True, **kw):
     return png_path
 
 
+def write_movie(out, images, fps):
+    """Write the 8-bit RGB ``images`` (an iterable of (h, w, 3) arrays) to a GIF or MP4 movie.
+
+    A failure part-way removes the partial file: a movie is there complete, or not at all.
+    """
+    import imageio.v2 as iio
+
+    ext = os.path.splitext(out)[1].lower()
+    kw = {"duration": 1000.0 / float(fps), "loop": 0} if ext == ".gif" else {"fps": float(fps)}
+    writer = iio.get_writer(out, mode="I", **kw)
+    try:
+        for im in images:
+            writer.append_data(im)
+        writer.close()
+    except BaseException:
+        writer.close()
+        if os.path.exists(out):
+            os.remove(out)
+        raise
+
+
 def render_movie(path, out, width=640, height=480, camera=None, backend="cpu", exposure="auto",
                  operator="exp", fps=10, frames=None, overwrite=False, heading_field=None, size=None,
                  precision="float32", progress=None, color_by=None, box=True, **splat_opts):
@@ -341,8 +362,6 @@ def render_movie(path, out, width=640, height=480, camera=None, backend="cpu", e
     so brightness does not flicker. MP4 needs the imageio-ffmpeg package. Returns the
     number of frames written.
     """
-    import imageio.v2 as iio
-
     bad = [k for k in splat_opts if k not in _SPLAT_OPTS]
     if bad:
         raise TypeError(f"render_movie: unknown option(s) {bad}")
@@ -360,21 +379,15 @@ def render_movie(path, out, width=640, height=480, camera=None, backend="cpu", e
         r = Renderer(width, height, backend, precision)
         if exposure == "auto":
             exposure = _render_attrs(r, src.attributes(idx[-1]), cam, splat_opts, "auto", operator)
-        ext = os.path.splitext(out)[1].lower()
-        kw = {"duration": 1000.0 / float(fps), "loop": 0} if ext == ".gif" else {"fps": float(fps)}
-        writer = iio.get_writer(out, mode="I", **kw)
-        try:
+
+        def images():
             for j, k in enumerate(idx):
                 _render_attrs(r, src.attributes(k), cam, splat_opts, exposure, operator, bx)
-                writer.append_data(r.tonemap(exposure, operator))
+                yield r.tonemap(exposure, operator)
                 if progress is not None:
                     progress(j + 1, len(idx))
-            writer.close()
-        except BaseException:
-            writer.close()
-            if os.path.exists(out):
-                os.remove(out)
-            raise
+
+        write_movie(out, images(), fps)
     finally:
         src.close()
     return len(idx)

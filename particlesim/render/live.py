@@ -17,7 +17,7 @@ import os
 import numpy as np
 
 from .core import SHAPES, Renderer, RenderError, write_image
-from .files import MOVIE_EXTENSIONS, _render_attrs, check_output, text_defaults
+from .files import MOVIE_EXTENSIONS, _render_attrs, check_output, text_defaults, write_movie
 
 #: frame file names, by step
 FRAME_NAME = "frame_{:06d}.png"
@@ -218,18 +218,7 @@ class LiveRenderer:
         if self.plan.movie and self.written:
             import imageio.v2 as iio
             out = self.plan.movie
-            ext = os.path.splitext(out)[1].lower()
-            kw = {"duration": 1000.0 / self.plan.fps, "loop": 0} if ext == ".gif" else {"fps": self.plan.fps}
-            w = iio.get_writer(out, mode="I", **kw)
-            try:
-                for p in self.written:
-                    w.append_data(iio.imread(p))
-                w.close()
-            except BaseException:
-                w.close()
-                if os.path.exists(out):
-                    os.remove(out)
-                raise
+            write_movie(out, (iio.imread(p) for p in self.written), self.plan.fps)
             line += f"\nmovie      {out} ({len(self.written)} frames at {self.plan.fps:g} fps)"
         return line
 

@@ -10,6 +10,22 @@ def collective_assert(comm, ok, msg):
     assert ok, msg
 
 
+def compare_to_serial(par, ser, step, names, scales, rtol):
+    """Root: ``(ok, message)`` comparing the gathered MPI state with the serial one (ids equal,
+    each attribute to ``rtol`` relative with an absolute floor ``rtol * scales[name]``); other
+    ranks take part in the gather and get ``(True, "")``."""
+    h = par.gather(tuple(names))
+    if par.comm.rank != 0:
+        return True, ""
+    s = ser.host_state(tuple(names))
+    if not np.array_equal(h["id"], s["id"]):
+        return False, f"step {step}: ids differ"
+    for key, scale in scales.items():
+        if not np.allclose(h[key], s[key], rtol=rtol, atol=rtol * scale):
+            return False, f"step {step}: {key} differs by {np.abs(h[key] - s[key]).max():g}"
+    return True, ""
+
+
 def _velocities(n, seed, scale):
     rs = np.random.default_rng(seed)
     return (rs.uniform(-1, 1, (n, 3)) * scale).tolist()

@@ -4,7 +4,7 @@ import pytest
 
 from particlesim.mpi.driver import MPISimulation
 from particlesim.simulation import make_simulation
-from scenes import collective_assert
+from scenes import collective_assert, compare_to_serial
 
 RTOL = 1e-9
 
@@ -28,14 +28,7 @@ def test_boids_trajectory_equals_serial(comm):
     for k in range(0, 200, 4):
         ser.step(4)
         par.step(4)
-        h = par.gather(names)
-        if comm.rank == 0 and ok:
-            s = ser.host_state(names)
-            if not np.array_equal(h["id"], s["id"]):
-                ok, msg = False, f"step {k + 4}: ids differ"
-            else:
-                for key, scale in (("pos", 16.0), ("vel", 4.0), ("heading", 1.0)):
-                    if not np.allclose(h[key], s[key], rtol=RTOL, atol=RTOL * scale):
-                        ok, msg = False, f"step {k + 4}: {key} differs by {np.abs(h[key] - s[key]).max():g}"
-                        break
+        good, why = compare_to_serial(par, ser, k + 4, names, {"pos": 16.0, "vel": 4.0, "heading": 1.0}, RTOL)
+        if ok and not good:
+            ok, msg = good, why
     collective_assert(comm, ok, msg)

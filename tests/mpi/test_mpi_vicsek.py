@@ -4,7 +4,7 @@ import numpy as np
 from particlesim.mpi.driver import MPISimulation
 from particlesim.scene import load_scene
 from particlesim.simulation import make_simulation
-from scenes import collective_assert
+from scenes import collective_assert, compare_to_serial
 
 RTOL = 1e-9
 STEPS = 50
@@ -29,16 +29,9 @@ def test_vicsek_equals_serial(comm):
         ser.step(5)
         par.step(5)
         ghosts += par.n_ghost
-        h = par.gather(names)
-        if comm.rank == 0 and ok:
-            s = ser.host_state(names)
-            if not np.array_equal(h["id"], s["id"]):
-                ok, msg = False, f"step {k + 5}: ids differ"
-            else:
-                for key, scale in (("pos", 8.0), ("vel", 0.1), ("heading", 1.0)):
-                    if not np.allclose(h[key], s[key], rtol=RTOL, atol=RTOL * scale):
-                        ok, msg = False, f"step {k + 5}: {key} differs by {np.abs(h[key] - s[key]).max():g}"
-                        break
+        good, why = compare_to_serial(par, ser, k + 5, names, {"pos": 8.0, "vel": 0.1, "heading": 1.0}, RTOL)
+        if ok and not good:
+            ok, msg = good, why
     collective_assert(comm, ok, msg)
     ghosts = comm.allreduce(ghosts)
     collective_assert(comm, comm.size == 1 or ghosts > 0, "no ghosts were exchanged")

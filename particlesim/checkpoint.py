@@ -13,7 +13,8 @@ velocity-Verlet forces included).
 File layout (HDF5; serial and MPI runs write the same layout, and either resumes the other)::
 
     /                    attrs: format = "particlesim-checkpoint", version, step, time,
-                                precision, model, substeps, scene_source
+                                precision, model, substeps (the count in use),
+                                substeps_request ("auto" or the number), scene_source
     /scene_toml          the scene's TOML text (str)
     /overrides           the --set overrides applied to it (str array)
     /state               attrs: n (live particles, all ranks together)
@@ -78,6 +79,8 @@ def write(sim, path, arrays, n, grid, extra, more=None):
         f.attrs["precision"] = sim.precision
         f.attrs["model"] = sim.scene["scene"]["model"]
         f.attrs["substeps"] = sim.substeps
+        # "auto" keeps adapting after a resume; the number is the count in use at the step
+        f.attrs["substeps_request"] = str(getattr(sim, "_substeps_request", sim.substeps))
         f.attrs["scene_source"] = sim.scene.source
         f.create_dataset("scene_toml", data=sim.scene.text)
         f.create_dataset("overrides", data=np.array(list(sim.scene.overrides), dtype=object),
@@ -124,7 +127,9 @@ def read(path, arrays=True):
                                       f"particlesim ({VERSION})")
             out = {"path": path, "step": int(f.attrs["step"]), "time": float(f.attrs["time"]),
                    "precision": _str(f.attrs["precision"]), "model": _str(f.attrs["model"]),
-                   "substeps": int(f.attrs["substeps"]), "source": _str(f.attrs["scene_source"]),
+                   "substeps": int(f.attrs["substeps"]),
+                   "substeps_request": _str(f.attrs.get("substeps_request", str(int(f.attrs["substeps"])))),
+                   "source": _str(f.attrs["scene_source"]),
                    "scene_text": _str(f["scene_toml"][()]),
                    "overrides": [_str(o) for o in f["overrides"][()]],
                    "n": int(f["state"].attrs["n"]), "names": sorted(f["state"])}
@@ -168,7 +173,9 @@ def load(path, backend="cpu", **kw):
 
     c = read(path)
     path = c["path"]
-    sim = make_simulation(scene_of(c), backend=backend, precision=c["precision"], substeps=c["substeps"], **kw)
+    auto = c["substeps_request"] == "auto"
+    sim = make_simulation(scene_of(c), backend=backend, precision=c["precision"],
+                          substeps="auto" if auto else c["substeps"], **kw)
     arrays = c["state"]
     missing = set(sim.state.names) - set(arrays)
     if missing:
@@ -178,4 +185,8 @@ def load(path, backend="cpu", **kw):
     sim.step_count = c["step"]
     sim.time = c["time"]
     sim.restore_extra(c["extra"])
+    if auto and getattr(sim, "substeps", c["substeps"]) != c["substeps"]:
+        # the count the run had reached (the constructor chose one for the scene's start)
+        sim.substeps = c["substeps"]
+        sim._set_inner_dt()
     return sim

@@ -5,6 +5,7 @@ A scene file has the sections below; a section that is absent takes its defaults
 holds no grid and no collision kernel). See ``docs/user-guide.md`` for every key.
 """
 import difflib
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -602,8 +603,54 @@ def _apply_override(raw, ov):
     raw[section][key] = v
 
 
+def _toml_value(v):
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    elif isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)  # a JSON string is a TOML basic string (same escapes)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"cannot write {type(v).__name__} {v!r} as TOML")
+
+
+def to_toml(raw):
+    """TOML text for a scene dict (tables and arrays of tables of plain values): the text a
+    scene built in Python keeps, so that checkpoints and trajectories can rebuild it."""
+    lines = []
+    for sec, body in raw.items():
+        entries = body if isinstance(body, list) else [body]
+        for entry in entries:
+            lines.append(f"[[{sec}]]" if isinstance(body, list) else f"[{sec}]")
+            for k, v in entry.items():
+                lines.append(f"{json.dumps(str(k))} = {_toml_value(v)}")
+            lines.append("")
+    return "\n".join(lines)
+
+
 def validate(raw, source="<scene>", text=""):
-    """Check a parsed TOML dict against :data:`SCHEMA`; returns a :class:`Scene`."""
+    """Check a parsed TOML dict against :data:`SCHEMA`; returns a :class:`Scene`.
+
+    ``text``: the TOML the dict was parsed from; a dict built in Python (no ``text``) is
+    written out as TOML (:func:`to_toml`), so every Scene can be rebuilt from its text."""
+    if not text and isinstance(raw, dict):
+        try:
+            text = to_toml(raw)
+        except TypeError:
+            text = ""  # a value TOML cannot hold: validation below names it
     sections = {}
     for sec in raw:
         if sec in ARRAY_SCHEMA:

@@ -181,3 +181,31 @@ def test_nan_stops_run_naming_step_and_id_and_keeps_last_good_frame(tmp_path):
     with Trajectory(str(tmp_path / "nan.h5")) as t:
         assert list(t.steps) == [0, 5, 10]
         assert np.isfinite(t.frame(-1)["position"]).all()
+
+
+def test_resume_keeps_auto_substeps_adapting(tmp_path):
+    # a sphere falling under strong gravity: its speed, and so the substeps "auto" asks for,
+    # grows after the checkpoint; the resumed run must keep adapting as the uninterrupted one
+    raw = {"scene": {"dt": 0.01, "precision": "float64", "gravity": [0.0, 0.0, -10.0], "check_every": 5,
+                     "max_dt_fraction": 1.0,
+                     "substeps": "auto"},
+           "box": {"lo": [-1, -1, -1], "hi": [1, 1, 1], "boundary": "reflect", "wall_restitution": 0.9},
+           "particles": {"init": "explicit", "radius": 0.02, "mass": 1.0,
+                         "positions": [[0, 0, 0.9], [0.5, 0, 0.9]], "velocities": [[0, 0, 0], [0, 0, 0]]},
+           "collisions": {"stiffness": 1e4, "restitution": 0.9}}
+    scene = validate(raw, "<falling>")
+    ref = Simulation(scene)
+    ref.step(10)
+    at_checkpoint = ref.substeps
+    ref.step(30)
+    assert ref.substeps > at_checkpoint             # the case exercises the adaptation
+    a = Simulation(scene)
+    a.step(10)
+    a.save_checkpoint(tmp_path / "auto.h5")
+    b = Simulation.from_checkpoint(tmp_path / "auto.h5")
+    assert b.substeps == at_checkpoint
+    b.step(30)
+    assert b.substeps == ref.substeps
+    r0, r1 = ref.state.to_host(), b.state.to_host()
+    for k in r0:
+        np.testing.assert_array_equal(r0[k], r1[k], err_msg=k)

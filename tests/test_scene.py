@@ -78,3 +78,28 @@ def test_builtin_scenes_all_validate():
     assert "cube" in names
     for name in names:
         assert load_scene(name).name
+
+
+def test_scene_built_from_a_dict_keeps_a_text_that_rebuilds_it():
+    # a scene made in Python (no file) must still round-trip through its text: checkpoints
+    # and trajectories store the text and rebuild the scene from it
+    import tomllib
+
+    import numpy as np
+
+    from particlesim.scene import _builtin_path, builtin_scenes, scene_from_text, validate
+
+    for name in builtin_scenes():
+        raw = tomllib.loads(_builtin_path(name).read_text())
+        made = validate(raw, f"<{name} as dict>")
+        assert made.text
+        again = scene_from_text(made.text, made.source, [])
+        for sec, body in made.sections.items():
+            if isinstance(body, list):
+                assert len(body) == len(again[sec]), (name, sec)
+                pairs = zip(body, again[sec])
+            else:
+                pairs = [(body, again[sec])]
+            for a, b in pairs:
+                for k in a:
+                    np.testing.assert_equal(a[k], b[k], err_msg=f"{name} [{sec}] {k}")

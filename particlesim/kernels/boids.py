@@ -83,35 +83,42 @@ def boids_init(k, data, mp):
 @device
 def boids_term(acc, k, j, rx, ry, rz, r2, data, mp):
     """acc = (separation sum (3), n_sep, velocity sum (3), n_ali, offset sum (3), n_coh,
-    then the boid's own v (3) and |v|^2, constant over the pairs)."""
+    then the boid's own v (3) and |v|^2, constant over the pairs).
+
+    Written without branches on the pair (weights of 0 or 1 multiply each rule's share):
+    whether a neighbour is in view or within a radius is unpredictable, and a mispredicted
+    branch costs more than the few multiplications. Adding ``0 * x`` leaves a sum exactly as
+    it was, so the result is the branchy rule's, bit for bit.
+    """
     vel = data[1]
     sx, sy, sz, sn, ax, ay, az, an, cx, cy, cz, cn, vkx, vky, vkz, v2 = acc
-    c = mp[3]
-    if c > real(-1.0):  # noqa: F821
-        vr = vkx * rx + vky * ry + vkz * rz
-        if not boids_in_view(vr, v2 * r2, c):
-            return acc
+    zero = real(0.0)  # noqa: F821
     one = real(1.0)  # noqa: F821
-    if r2 < mp[0]:
-        if r2 > real(0.0):  # noqa: F821
-            inv = one / r2
-            sx -= rx * inv
-            sy -= ry * inv
-            sz -= rz * inv
-        else:
-            # coincident boids: a fixed, antisymmetric direction (by index order)
-            sx += -one / mp[0] if j > k else one / mp[0]
-        sn += one
-    if r2 < mp[1]:
-        ax += vel[0, j]
-        ay += vel[1, j]
-        az += vel[2, j]
-        an += one
-    if r2 < mp[2]:
-        cx += rx
-        cy += ry
-        cz += rz
-        cn += one
+    c = mp[3]
+    seen = one
+    if c > real(-1.0):  # noqa: F821 (a scene constant: predictable)
+        vr = vkx * rx + vky * ry + vkz * rz
+        seen = one if boids_in_view(vr, v2 * r2, c) else zero
+    w_sep = seen if r2 < mp[0] else zero
+    w_ali = seen if r2 < mp[1] else zero
+    w_coh = seen if r2 < mp[2] else zero
+    if r2 > zero:
+        inv = w_sep / r2
+        sx -= rx * inv
+        sy -= ry * inv
+        sz -= rz * inv
+    else:
+        # coincident boids: a fixed, antisymmetric direction (by index order)
+        sx += w_sep * (-one / mp[0] if j > k else one / mp[0])
+    sn += w_sep
+    ax += w_ali * vel[0, j]
+    ay += w_ali * vel[1, j]
+    az += w_ali * vel[2, j]
+    an += w_ali
+    cx += w_coh * rx
+    cy += w_coh * ry
+    cz += w_coh * rz
+    cn += w_coh
     return (sx, sy, sz, sn, ax, ay, az, an, cx, cy, cz, cn, vkx, vky, vkz, v2)
 
 

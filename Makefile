@@ -6,6 +6,9 @@ STAMP  := $(VENV)/.installed
 # Without a GPU the CUDA backend runs on numba's CUDA simulator (small N only).
 CUDASIM ?= $(shell nvidia-smi -L >/dev/null 2>&1 && echo 0 || echo 1)
 export NUMBA_ENABLE_CUDASIM := $(CUDASIM)
+# Compiled kernels are cached inside the checkout unless the caller chose a directory: always
+# writable, shared by the pytest workers and the MPI ranks, removed by `make clean`.
+export PARTICLESIM_CACHE_DIR ?= $(CURDIR)/.cache/particlesim
 # OpenMPI as root (CI and the dev machines run as root)
 export OMPI_ALLOW_RUN_AS_ROOT := 1
 export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
@@ -36,7 +39,7 @@ bench: $(STAMP)
 	$(PY) -m particlesim.benchmarks
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) out .pytest_cache .cache
 
 # Only the MPI suite (e.g. `make test-mpi MPI_RANKS="2 8"`).
 test-mpi: $(STAMP)

@@ -11,18 +11,23 @@ def collective_assert(comm, ok, msg):
 
 
 def compare_to_serial(par, ser, step, names, scales, rtol):
-    """Root: ``(ok, message)`` comparing the gathered MPI state with the serial one (ids equal,
-    each attribute to ``rtol`` relative with an absolute floor ``rtol * scales[name]``); other
-    ranks take part in the gather and get ``(True, "")``."""
-    h = par.gather(tuple(names))
+    """Root: ``(ok, message)`` comparing the gathered MPI state with the serial one (ids unique
+    and equal, each attribute of ``scales`` to ``rtol`` relative with an absolute floor
+    ``rtol * scales[name]``); other ranks take part in the gather and get ``(True, "")``."""
+    names = tuple(dict.fromkeys(tuple(names) + ("id",)))
+    h = par.gather(names)
     if par.comm.rank != 0:
         return True, ""
-    s = ser.host_state(tuple(names))
-    if not np.array_equal(h["id"], s["id"]):
-        return False, f"step {step}: ids differ"
+    s = ser.host_state(names)
+    ids = h["id"]
+    if len(ids) != len(np.unique(ids)):
+        return False, f"step {step}: duplicated ids"
+    if not np.array_equal(ids, s["id"]):
+        return False, (f"step {step}: ids differ (lost {np.setdiff1d(s['id'], ids)[:5]}, "
+                       f"extra {np.setdiff1d(ids, s['id'])[:5]})")
     for key, scale in scales.items():
         if not np.allclose(h[key], s[key], rtol=rtol, atol=rtol * scale):
-            return False, f"step {step}: {key} differs by {np.abs(h[key] - s[key]).max():g}"
+            return False, f"step {step}: {key} differs by {np.abs(h[key] - s[key]).max():g} (> {rtol} relative)"
     return True, ""
 
 

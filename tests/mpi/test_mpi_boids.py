@@ -28,7 +28,8 @@ def test_boids_trajectory_equals_serial(comm):
     for k in range(0, 200, 4):
         ser.step(4)
         par.step(4)
-        good, why = compare_to_serial(par, ser, k + 4, names, {"pos": 16.0, "vel": 4.0, "heading": 1.0}, RTOL)
+        good, why = compare_to_serial(par, ser, k + 4, names,
+                                      {"pos": 16.0, "vel": 4.0, "heading": 1.0}, RTOL)
         if ok and not good:
             ok, msg = good, why
     collective_assert(comm, ok, msg)

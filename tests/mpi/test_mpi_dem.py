@@ -5,28 +5,9 @@ import pytest
 from particlesim.mpi.decomposition import imbalance
 from particlesim.mpi.driver import MPISimulation
 from particlesim.simulation import Simulation
-from scenes import cluster_scene, collective_assert, mixing_scene, slab0_scene
+from scenes import cluster_scene, collective_assert, compare_to_serial, mixing_scene, slab0_scene
 
 RTOL = 1e-9
-
-
-def compare(comm, par, ser, step, scale):
-    """Rank 0: the gathered MPI state equals the serial one; returns (ok, message)."""
-    h = par.gather(("pos", "vel", "id"))
-    if comm.rank != 0:
-        return True, ""
-    s = ser.host_state(("pos", "vel", "id"))
-    ids = h["id"]
-    if len(ids) != len(np.unique(ids)):
-        return False, f"step {step}: duplicated ids"
-    if not np.array_equal(ids, s["id"]):
-        return False, f"step {step}: ids differ (lost {np.setdiff1d(s['id'], ids)[:5]}, extra {np.setdiff1d(ids, s['id'])[:5]})"
-    for k in ("pos", "vel"):
-        atol = RTOL * scale[k]
-        if not np.allclose(h[k], s[k], rtol=RTOL, atol=atol):
-            d = np.abs(h[k] - s[k]).max()
-            return False, f"step {step}: {k} differs by {d:g} (> {RTOL} relative)"
-    return True, ""
 
 
 @pytest.mark.parametrize("case", ["walls-periodic-z", "periodic-x"])
@@ -45,7 +26,7 @@ def test_dem_trajectory_equals_serial(comm, case):
     for k in range(0, steps, 4):
         ser.step(4)
         par.step(4)
-        good, m = compare(comm, par, ser, k + 4, scale)
+        good, m = compare_to_serial(par, ser, k + 4, ("pos", "vel"), scale, RTOL)
         if not good and ok:
             ok, msg = False, m
     collective_assert(comm, ok, msg)
@@ -71,8 +52,10 @@ def test_ids_conserved_when_a_slab_empties(comm):
         if comm.rank == 0 and ok:
             if not np.array_equal(ids["id"], np.arange(n)):
                 ok, msg = False, f"step {k + 1}: ids are not exactly 0..{n - 1} once each"
-        if k % 20 == 19 and ok:
-            ok, msg = compare(comm, par, ser, k + 1, {"pos": 0.4, "vel": 0.1})
+        if k % 20 == 19:  # every rank, whatever the root found so far: the gather is collective
+            good, why = compare_to_serial(par, ser, k + 1, ("pos", "vel"), {"pos": 0.4, "vel": 0.1}, RTOL)
+            if ok and not good:
+                ok, msg = good, why
     collective_assert(comm, ok, msg)
     if comm.size > 1:
         assert empty_seen, "no slab emptied: the test scene does not test empty ranks"

@@ -29,7 +29,8 @@ def test_vicsek_equals_serial(comm):
         ser.step(5)
         par.step(5)
         ghosts += par.n_ghost
-        good, why = compare_to_serial(par, ser, k + 5, names, {"pos": 8.0, "vel": 0.1, "heading": 1.0}, RTOL)
+        good, why = compare_to_serial(par, ser, k + 5, names,
+                                      {"pos": 8.0, "vel": 0.1, "heading": 1.0}, RTOL)
         if ok and not good:
             ok, msg = good, why
     collective_assert(comm, ok, msg)

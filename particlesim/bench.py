@@ -30,25 +30,37 @@ def dem_scene(n, grid="sort", hash_kind="linear", precision="float32"):
     return load_scene("cube", ov)
 
 
-def bench_dem(n=65536, steps=100, grid="sort", hash_kind="linear", backend="cpu", precision="float32",
-              repeats=3, warmup=5):
-    """Run the DEM benchmark; returns a dict record (see module docstring)."""
-    scene = dem_scene(n, grid, hash_kind, precision)
+def _time_fresh_runs(make, steps, repeats, warmup):
+    """Time ``steps`` steps of ``repeats`` fresh simulations ``make()`` (from the same start).
+
+    A first simulation runs ``warmup`` steps to compile the kernels (that time is returned
+    apart); a last one, ``make(profile=True)``, runs the steps once more for the per-phase
+    times. Returns ``(warmed simulation, compile seconds, wall seconds per repeat, profiled)``.
+    """
     t0 = time.perf_counter()
-    sim = Simulation(scene, backend=backend, precision=precision)
+    sim = make()
     sim.step(warmup)
     sim.be.synchronize()
     compile_s = time.perf_counter() - t0
     walls = []
     for _ in range(repeats):
-        sim2 = Simulation(scene, backend=backend, precision=precision)
-        sim2.be.synchronize()
+        run = make()
+        run.be.synchronize()
         t = time.perf_counter()
-        sim2.step(steps)
-        sim2.be.synchronize()
+        run.step(steps)
+        run.be.synchronize()
         walls.append(time.perf_counter() - t)
-    prof = Simulation(scene, backend=backend, precision=precision, profile=True)
+    prof = make(profile=True)
     prof.step(steps)
+    return sim, compile_s, walls, prof
+
+
+def bench_dem(n=65536, steps=100, grid="sort", hash_kind="linear", backend="cpu", precision="float32",
+              repeats=3, warmup=5):
+    """Run the DEM benchmark; returns a dict record (see module docstring)."""
+    scene = dem_scene(n, grid, hash_kind, precision)
+    sim, compile_s, walls, prof = _time_fresh_runs(
+        lambda **kw: Simulation(scene, backend=backend, precision=precision, **kw), steps, repeats, warmup)
     best = min(walls)
     return {
         "case": "dem", "scene": "cube", "n": n, "steps": steps, "backend": backend, "grid": grid,
@@ -178,21 +190,8 @@ def bench_boids(n=65536, steps=100, grid="sort", hash_kind="linear", backend="cp
     """Boid-steps per second of the ``flock`` scene (random start) at ``n`` boids."""
     from .models.boids import BoidsSimulation
     scene = boids_scene(n, precision, grid, hash_kind, rules)
-    t0 = time.perf_counter()
-    sim = BoidsSimulation(scene, backend=backend, precision=precision)
-    sim.step(warmup)
-    sim.be.synchronize()
-    compile_s = time.perf_counter() - t0
-    walls = []
-    for _ in range(repeats):
-        s2 = BoidsSimulation(scene, backend=backend, precision=precision)
-        s2.be.synchronize()
-        t = time.perf_counter()
-        s2.step(steps)
-        s2.be.synchronize()
-        walls.append(time.perf_counter() - t)
-    prof = BoidsSimulation(scene, backend=backend, precision=precision, profile=True)
-    prof.step(steps)
+    sim, compile_s, walls, prof = _time_fresh_runs(
+        lambda **kw: BoidsSimulation(scene, backend=backend, precision=precision, **kw), steps, repeats, warmup)
     obs = prof.observables()
     best = min(walls)
     return {

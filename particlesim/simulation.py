@@ -107,16 +107,22 @@ class Simulation:
     #: True: the contact model reads per-particle radius and mass (set by polydisperse models)
     polydisperse = False
 
-    def __init__(self, scene, backend="cpu", precision=None, profile=False, substeps=None):
+    def _bind_run(self, scene, backend, precision):
+        """What every model's set-up starts with: the validated scene (a name, a path or a
+        :class:`Scene`), the float type (``precision`` or the scene's) and the backend."""
         if not isinstance(scene, Scene):
             scene = load_scene(scene)
-        self._substeps_request = substeps if substeps is not None else scene["scene"]["substeps"]
         self.scene = scene
-        s = scene["scene"]
-        self.precision = precision or s["precision"]
+        self.precision = precision or scene["scene"]["precision"]
         self.dtype = np.dtype(self.precision)
         self.be = get_backend(backend)
         self.backend = backend
+        return scene
+
+    def __init__(self, scene, backend="cpu", precision=None, profile=False, substeps=None):
+        scene = self._bind_run(scene, backend, precision)
+        self._substeps_request = substeps if substeps is not None else scene["scene"]["substeps"]
+        s = scene["scene"]
         self.integrator = s["integrator"]
         self.dt = time_step(scene)  # [scene] dt, or target_dt_over_tc * t_c (accuracy.py)
         self.collisions = scene.has_collisions

@@ -38,11 +38,10 @@ import math
 import numpy as np
 
 from .. import rng
-from ..backend import get_backend
 from ..grid import UniformGrid, grid_bindings
 from ..kernels import boids as kb
 from ..kernels.integrate import OPEN, PERIODIC, REFLECT
-from ..scene import Scene, SceneError, load_scene
+from ..scene import SceneError
 from ..simulation import Simulation, initial_particles, register_model
 from ..state import ParticleState, register_attribute
 from ..timing import PhaseTimer
@@ -108,16 +107,10 @@ class BoidsSimulation(Simulation):
     """
 
     def __init__(self, scene, backend="cpu", precision=None, profile=False, substeps=None):
-        if not isinstance(scene, Scene):
-            scene = load_scene(scene)
         if substeps not in (None, 1, "1", "auto"):
             raise ValueError(f"boids take no contact substeps (got substeps={substeps!r})")
-        self.scene = scene
+        scene = self._bind_run(scene, backend, precision)
         s, b, box = scene["scene"], scene["boids"], scene["box"]
-        self.precision = precision or s["precision"]
-        self.dtype = np.dtype(self.precision)
-        self.be = get_backend(backend)
-        self.backend = backend
         self.integrator = "symplectic-euler"
         self.dt = s["dt"]
         self.collisions = False

@@ -30,11 +30,10 @@ import math
 
 import numpy as np
 
-from ..backend import get_backend
 from ..kernels import emitters as E
 from ..kernels import lifecycle as L
 from .. import rng
-from ..scene import SceneError, Scene, load_scene
+from ..scene import SceneError
 from ..simulation import Simulation, SimulationError, register_model
 from ..state import ParticleState, register_attribute
 from ..timing import PhaseTimer
@@ -258,14 +257,8 @@ class ReevesSimulation(Simulation):
     def __init__(self, scene, backend="cpu", precision=None, profile=False, substeps=None):
         # Not Simulation.__init__: that one builds the DEM state from [particles]; this model
         # starts empty and composes no grid and no contact model.
-        if not isinstance(scene, Scene):
-            scene = load_scene(scene)
-        self.scene = scene
+        scene = self._bind_run(scene, backend, precision)
         s = scene["scene"]
-        self.precision = precision or s["precision"]
-        self.dtype = np.dtype(self.precision)
-        self.be = get_backend(backend)
-        self.backend = backend
         self.integrator = "symplectic-euler"
         self.dt = s["dt"]
         self.seed = int(s["seed"])

@@ -33,7 +33,8 @@ def grid_bindings(build, hash_kind, periodic=(True, True, True)):
     merge = "row_merge" if (build, hash_kind) == ("sort", "linear") else "no_row_merge"
     return {"cell_hash": f"{hash_kind}_hash", "grid_begin": f"{p}_begin", "grid_end": f"{p}_end",
             "grid_item": f"{p}_item", "grid_owner": f"{p}_owner", "grid_row_merge": merge,
-            "grid_min_image": "min_image" if any(periodic) else "min_image_none"}
+            "grid_min_image": "min_image" if any(periodic) else "min_image_none",
+            "pair_sum": "neighbour_sum", "grid_scan": "scan_entries"}
 
 
 def _spread3(v):
@@ -105,6 +106,8 @@ class UniformGrid:
         self.capacity = 0
         self.regrows = 0
         self.fallbacks = 0
+        self._view = (None, None)  # the last build's kind and permutation (for gather)
+        self.builds = 0  # builds so far: a Verlet list on this grid knows when it was re-sorted
         self._alloc_cells()
         self.reserve(capacity)
 
@@ -152,6 +155,7 @@ class UniformGrid:
         (grid, order, data) : the view described in the module docstring.
         """
         self.reserve(n)
+        self.builds += 1
         names = list(arrays)
         pos = arrays[names[0]]
         if self.build_kind == "atomic":
@@ -159,6 +163,23 @@ class UniformGrid:
             if view is not None:
                 return view
         return self._build_sort(n, pos, arrays, timer)
+
+    def gather(self, n, arrays, timer=None):
+        """The view's ``data`` for the current values of ``arrays``, in the last build's order
+        (no hash, no sort): what a Verlet list reads between its builds. ``arrays`` as in
+        :meth:`build`, with the same particles in the same slots as at that build."""
+        kind, perm = self._view
+        if kind is None:
+            raise RuntimeError("UniformGrid.gather before any build")
+        if kind == "atomic":
+            return tuple(arrays.values())
+        data = []
+        with self._phase(timer, "reorder"):
+            for name, a in arrays.items():
+                dst = self._scratch(name, a)
+                self.ks.launch("k_gather_vec" if a.ndim == 2 else "k_gather_scalar", n, perm, a, dst)
+                data.append(dst)
+        return tuple(data)
 
     def _phase(self, timer, name):
         return timer.phase(name) if timer is not None else _NullPhase
@@ -178,6 +199,7 @@ class UniformGrid:
                 ks.launch("k_gather_vec" if a.ndim == 2 else "k_gather_scalar", n, perm, a, dst)
                 data.append(dst)
         self.sorted_keys = skeys
+        self._view = ("sort", perm)
         return (start,), perm, tuple(data)
 
     def _build_atomic(self, n, pos, arrays, timer):
@@ -192,6 +214,7 @@ class UniformGrid:
             if need == 0:
                 with self._phase(timer, "sort"):
                     ks.launch("k_sort_slots", self.n_hash, self.counts, self.slots, self.max_per_cell)
+                self._view = ("atomic", None)
                 return (self.counts, self.slots, self.max_per_cell), self.vals, tuple(arrays.values())
             # a cell held more than max_per_cell particles: nothing was dropped yet (the
             # build is redone); regrow, unless the table would dwarf the particle data

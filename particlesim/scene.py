@@ -247,6 +247,9 @@ SCHEMA = {
         "grid": (choice("sort", "atomic"), "sort"),
         "hash": (choice("linear", "morton"), "linear"),
         "max_per_cell": (integer(1), 16),
+        # Verlet list skin (length units); 0: the 27-cell loop at every step; not set: 0.2 x the
+        # neighbour radius for Reynolds, 0 for Vicsek (see particlesim/neighbour_list.py)
+        "skin": (nonneg, None),
     },
     "output": {
         "path": (string, None),

@@ -420,6 +420,13 @@ class Simulation:
     def save_checkpoint(self, path):
         from . import checkpoint
         checkpoint.save(self, path)
+        self._after_checkpoint()
+
+    def _after_checkpoint(self):
+        # a resumed run builds its Verlet list at its first step; so does the run that wrote
+        # the file: both then sum the same pairs in the same order (bitwise resume)
+        if getattr(self, "nlist", None) is not None:
+            self.nlist.invalidate()
 
     @classmethod
     def from_checkpoint(cls, path, backend="cpu", **kw):

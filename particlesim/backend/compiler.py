@@ -84,8 +84,9 @@ class KernelSet:
         if lk is None:
             body = registry.KERNELS[name]
             args = list(inspect.signature(body).parameters)[1:]
-            digest = cache.kernel_digest(name, self.bindings, self.digest)
-            lk = self.target.make_launcher(name, args, self.ns, digest)
+            reassoc = name in registry.REASSOCIABLE
+            digest = cache.kernel_digest(name, self.bindings, self.digest + ("/reassoc" if reassoc else ""))
+            lk = self.target.make_launcher(name, args, self.ns, digest, reassoc)
             self._launchers[name] = lk
         return lk
 

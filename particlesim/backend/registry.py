@@ -17,6 +17,8 @@ import inspect
 DEVICE = {}
 KERNELS = {}
 CONSTANTS = {}
+#: kernels whose floating-point sums the CPU compiler may reassociate (see :func:`reassociable`)
+REASSOCIABLE = set()
 
 
 def _constants_of(fn):
@@ -47,4 +49,19 @@ def kernel(fn):
         raise ValueError(f"kernel body {fn.__name__!r} must take the element index 'i' first")
     KERNELS[fn.__name__] = fn
     _constants_of(fn)
+    return fn
+
+
+def reassociable(fn):
+    """Let the CPU compiler reassociate this kernel's floating-point sums (``fastmath`` flags
+    ``reassoc``, ``nsz`` and ``contract``; never ``nnan``/``ninf``, so NaN checks still see NaN).
+
+    For kernels whose per-element result is a sum over a variable-length loop (a neighbour
+    list): reassociation is what lets the loop be vectorised. The result changes by round-off
+    only, and it is still the same for any thread count (each element's arithmetic is fixed
+    by the compiled code). Apply it above ``@kernel``.
+    """
+    if fn.__name__ not in KERNELS:
+        raise ValueError(f"reassociable: {fn.__name__!r} is not a registered kernel")
+    REASSOCIABLE.add(fn.__name__)
     return fn

@@ -26,7 +26,10 @@ class CPUTarget:
     def finalize(self, ns):
         pass
 
-    def make_launcher(self, name, args, ns, digest=None):
+    #: ``fastmath`` flags of reassociable kernels (registry.reassociable)
+    REASSOC_FLAGS = frozenset({"reassoc", "nsz", "contract"})
+
+    def make_launcher(self, name, args, ns, digest=None, reassoc=False):
         a = ", ".join(args)
         src = (f"def launch_{name}(_n_{', ' if a else ''}{a}):\n"
                f"    for i in prange(_n_):\n"
@@ -37,7 +40,7 @@ class CPUTarget:
         loc = {}
         exec(compile(src, path or f"<particlesim launcher {name}>", "exec"), ns, loc)
         return numba.njit(loc[f"launch_{name}"], parallel=True, error_model="numpy", nogil=True,
-                          cache=path is not None)
+                          cache=path is not None, fastmath=set(self.REASSOC_FLAGS) if reassoc else False)
 
     def run(self, launcher, n, args):
         launcher(n, *args)
@@ -79,7 +82,9 @@ class CUDATarget:
     def device(self, fn):
         return self.cuda.jit(device=True)(fn)
 
-    def make_launcher(self, name, args, ns, digest=None):
+    def make_launcher(self, name, args, ns, digest=None, reassoc=False):
+        # reassoc is ignored: CUDA's fastmath means approximate division and square roots,
+        # a different trade; the GPU's sums run in thread order already
         a = ", ".join(args)
         src = (f"def launch_{name}(_n_{', ' if a else ''}{a}):\n"
                f"    i = cuda.grid(1)\n"

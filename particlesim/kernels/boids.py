@@ -25,7 +25,7 @@ Model parameters ``mp`` (real): ``[R_sep^2, R_ali^2, R_coh^2, cos(fov/2)]`` (Rey
 Boid parameters ``bp`` (real) and ``bi`` (int64): see the ``BOIDS_BP_*`` / ``BOIDS_BI_*``
 constants. Neighbour data: ``data = (pos, vel)`` in the grid's iteration order.
 """
-from ..backend.registry import device, kernel
+from ..backend.registry import device, kernel, reassociable
 
 # bp: real boid parameters
 BOIDS_BP_WSEP = 0
@@ -58,58 +58,56 @@ BOIDS_RNG_NOISE = 11
 # -- Reynolds pair accumulator -------------------------------------------------------------
 
 @device
-def boids_in_view(vr, v2r2, c):
-    """Is the angle between v and r at most acos(c)? (``vr = v.r``, ``v2r2 = |v|^2 |r|^2``)."""
-    if v2r2 <= real(0.0):  # noqa: F821
-        return True
-    if c >= real(0.0):  # noqa: F821
-        return vr >= real(0.0) and vr * vr >= c * c * v2r2  # noqa: F821
-    return vr >= real(0.0) or vr * vr <= c * c * v2r2  # noqa: F821
-
-
-@device
 def boids_init(k, data, mp):
-    """The sums start at zero; the boid's own velocity and |v|^2 ride along in the accumulator
-    (read once per boid, not once per candidate pair)."""
+    """The sums start at zero; the boid's own velocity and ``c^2 |v|^2`` (``c = cos(fov/2)``)
+    ride along in the accumulator (read once per boid, not once per candidate pair)."""
     z = real(0.0)  # noqa: F821
     vel = data[1]
     vkx = vel[0, k]
     vky = vel[1, k]
     vkz = vel[2, k]
-    v2 = vkx * vkx + vky * vky + vkz * vkz
-    return (z, z, z, z, z, z, z, z, z, z, z, z, vkx, vky, vkz, v2)
+    c = mp[3]
+    return (z, z, z, z, z, z, z, z, z, z, z, z, vkx, vky, vkz, c * c * (vkx * vkx + vky * vky + vkz * vkz))
 
 
 @device
 def boids_term(acc, k, j, rx, ry, rz, r2, data, mp):
-    """acc = (separation sum (3), n_sep, velocity sum (3), n_ali, offset sum (3), n_coh,
-    then the boid's own v (3) and |v|^2, constant over the pairs).
+    """acc = (separation sum (3), n_sep, velocity sum (3), n_ali, offset sum (3), n_cohesion,
+    then the boid's own v (3) and c^2 |v|^2, constant over the pairs).
 
-    Written without branches on the pair (weights of 0 or 1 multiply each rule's share):
-    whether a neighbour is in view or within a radius is unpredictable, and a mispredicted
-    branch costs more than the few multiplications. Adding ``0 * x`` leaves a sum exactly as
-    it was, so the result is the branchy rule's, bit for bit.
+    Field of view: ``j`` is seen when the angle between ``v_k`` and ``r`` is at most
+    ``acos(c)``, i.e. ``v.r >= c |v| |r|``, tested without square roots: for ``c >= 0``,
+    ``v.r >= 0 and (v.r)^2 >= c^2 |v|^2 r^2``; for ``c < 0``, ``v.r >= 0 or (v.r)^2 <=
+    c^2 |v|^2 r^2``; ``c = -1`` (fov 360) sees all. A boid at rest sees all.
+
+    Each rule applies its own radius (all within the list's cutoff), so this term may be
+    offered every stored candidate. Written without branches on the pair: weights of 0 or 1
+    multiply each rule's share, so the loop over a Verlet list vectorises. Coincident boids
+    (``r2 = 0``) separate along x, in a direction fixed by index order.
     """
     vel = data[1]
-    sx, sy, sz, sn, ax, ay, az, an, cx, cy, cz, cn, vkx, vky, vkz, v2 = acc
+    sx, sy, sz, sn, ax, ay, az, an, cx, cy, cz, cn, vkx, vky, vkz, c2v2 = acc
     zero = real(0.0)  # noqa: F821
     one = real(1.0)  # noqa: F821
     c = mp[3]
-    seen = one
-    if c > real(-1.0):  # noqa: F821 (a scene constant: predictable)
+    seen = True
+    if c > real(-1.0):  # noqa: F821 (a scene constant: the compiler unswitches it)
         vr = vkx * rx + vky * ry + vkz * rz
-        seen = one if boids_in_view(vr, v2 * r2, c) else zero
-    w_sep = seen if r2 < mp[0] else zero
-    w_ali = seen if r2 < mp[1] else zero
-    w_coh = seen if r2 < mp[2] else zero
-    if r2 > zero:
-        inv = w_sep / r2
-        sx -= rx * inv
-        sy -= ry * inv
-        sz -= rz * inv
-    else:
-        # coincident boids: a fixed, antisymmetric direction (by index order)
-        sx += w_sep * (-one / mp[0] if j > k else one / mp[0])
+        front = vr >= zero
+        if c >= zero:
+            seen = front & (vr * vr >= c2v2 * r2)
+        else:
+            seen = front | (vr * vr <= c2v2 * r2)
+    w_sep = one if seen & (r2 < mp[0]) else zero
+    w_ali = one if seen & (r2 < mp[1]) else zero
+    w_coh = one if seen & (r2 < mp[2]) else zero
+    apart = r2 > zero
+    inv = (w_sep / r2) if apart else zero
+    sx -= rx * inv
+    sy -= ry * inv
+    sz -= rz * inv
+    # coincident boids: a fixed, antisymmetric direction (by index order)
+    sx += zero if apart else w_sep * (-one / mp[0] if j > k else one / mp[0])
     sn += w_sep
     ax += w_ali * vel[0, j]
     ay += w_ali * vel[1, j]
@@ -119,7 +117,7 @@ def boids_term(acc, k, j, rx, ry, rz, r2, data, mp):
     cy += w_coh * ry
     cz += w_coh * rz
     cn += w_coh
-    return (sx, sy, sz, sn, ax, ay, az, an, cx, cy, cz, cn, vkx, vky, vkz, v2)
+    return (sx, sy, sz, sn, ax, ay, az, an, cx, cy, cz, cn, vkx, vky, vkz, c2v2)
 
 
 # -- steering ------------------------------------------------------------------------------
@@ -221,11 +219,12 @@ def boids_avoid(x, y, z, vx, vy, vz, body, gp, gi, bp, bi, spheres, planes, amax
     return ux, uy, uz
 
 
+@reassociable  # the sums over a Verlet list vectorise
 @kernel
 def k_boids_steer(i, gp, gi, grid, order, data, mp, bp, bi, spheres, planes, path, waypoint,
                   inv_mass, radius, force):
     """force[:, owner(i)] = mass * the prioritised steering acceleration of entry i."""
-    acc = neighbour_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+    acc = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
     sx, sy, sz, sn, avx, avy, avz, an, cx, cy, cz, cn, vkx, vky, vkz, v2 = acc
     o = grid_owner(order, i)  # noqa: F821
     pos = data[0]

@@ -8,7 +8,9 @@ with the model and grid the scene uses, with no runtime switch.
 
 ``data[0]`` is always the position array ``(3, n)`` in the grid's iteration order;
 ``r = x_j - x_k`` (minimum image on periodic axes), and only pairs with
-``r2 < cutoff**2`` reach ``pair_term``.
+``r2 < cutoff**2`` reach ``pair_term``. ``grid_scan`` (the loop over one run of a cell
+table) is bound too: :func:`scan_entries` offers the pairs to ``pair_term``, and
+:func:`scan_store` writes them to a Verlet list without a branch per candidate.
 """
 from ..backend.registry import device, kernel
 
@@ -136,13 +138,13 @@ def neighbour_sum(k, gp, gi, grid, data, mp):
                     if r1 >= r0:
                         h0 = cell_hash(r0, ny, nz, gi)  # noqa: F821
                         h1 = cell_hash(r1, ny, nz, gi)  # noqa: F821
-                        acc = scan_entries(acc, k, grid_begin(grid, h0), grid_end(grid, h1), h0,  # noqa: F821
-                                           grid, xk, yk, zk, lx, ly, lz, px, py, pz, cut2, data, mp)
+                        acc = grid_scan(acc, k, grid_begin(grid, h0), grid_end(grid, h1), h0,  # noqa: F821
+                                        grid, xk, yk, zk, lx, ly, lz, px, py, pz, cut2, data, mp)
                 else:
                     for nx in range(r0, r1 + 1):
                         h = cell_hash(nx, ny, nz, gi)  # noqa: F821
-                        acc = scan_entries(acc, k, grid_begin(grid, h), grid_end(grid, h), h,  # noqa: F821
-                                           grid, xk, yk, zk, lx, ly, lz, px, py, pz, cut2, data, mp)
+                        acc = grid_scan(acc, k, grid_begin(grid, h), grid_end(grid, h), h,  # noqa: F821
+                                        grid, xk, yk, zk, lx, ly, lz, px, py, pz, cut2, data, mp)
     return acc
 
 
@@ -165,3 +167,152 @@ def nblist_term(acc, k, j, rx, ry, rz, r2, data, mp):
 def k_neighbour_list(i, gp, gi, grid, data, mp, counts):
     """counts[i] = number of neighbours of entry i; their entries go to data[1][i, :]."""
     counts[i] = neighbour_sum(i, gp, gi, grid, data, mp)
+
+
+# -- the Verlet list: the candidates of the 27-cell loop, stored --------------------------------
+#
+# ``lists = (nbr, cnt)``: ``cnt[k]`` candidates of entry ``k`` within ``cutoff + skin`` at the
+# last build, found by :func:`neighbour_sum` in its own order, then revisited each step by
+# :func:`list_sum` until some particle has moved more than ``skin / 2``. The table's layout
+# is a binding: rows ``nbr[k, s]`` on the CPU (one thread's candidates are contiguous),
+# columns ``nbr[s, k]`` on CUDA (consecutive threads read consecutive words).
+
+@device
+def list_item_rows(lists, k, s):
+    return lists[0][k, s]
+
+
+@device
+def list_store_rows(nbr, k, s, j):
+    nbr[k, s] = j
+
+
+@device
+def list_capacity_rows(nbr):
+    return nbr.shape[1]
+
+
+@device
+def list_item_cols(lists, k, s):
+    return lists[0][s, k]
+
+
+@device
+def list_store_cols(nbr, k, s, j):
+    nbr[s, k] = j
+
+
+@device
+def list_capacity_cols(nbr):
+    return nbr.shape[0]
+
+
+@device
+def list_init(k, data, mp):
+    return 0
+
+
+@device
+def scan_store(acc, k, b, e, h, grid, xk, yk, zk, lx, ly, lz, px, py, pz, cut2, data, mp):
+    """``grid_scan`` of the list build: store each entry of b..e-1 within the cutoff in entry
+    ``k``'s row of the table ``data[1]``; ``acc`` counts them, on past the row's capacity.
+
+    Every candidate is written (at the current count, or over the last slot once the row is
+    full) and the count advances by 0 or 1: no branch on an unpredictable distance test.
+    """
+    pos = data[0]
+    nbr = data[1]
+    last = list_capacity(nbr) - 1  # noqa: F821
+    for s in range(b, e):
+        j = grid_item(grid, h, s)  # noqa: F821
+        rx = grid_min_image(pos[0, j] - xk, lx, px)  # noqa: F821
+        ry = grid_min_image(pos[1, j] - yk, ly, py)  # noqa: F821
+        rz = grid_min_image(pos[2, j] - zk, lz, pz)  # noqa: F821
+        r2 = rx * rx + ry * ry + rz * rz
+        list_store(nbr, k, min(acc, last), j)  # noqa: F821
+        acc += 1 if (r2 < cut2) & (j != k) else 0
+    return acc
+
+
+@kernel
+def k_list_build(i, gp, gi, grid, data, mp, cnt, need):
+    """cnt[i] = entry i's candidates within the grid's cutoff (its table row); ``need[0]`` = the
+    largest count, when it exceeds the table's capacity (the caller regrows and rebuilds)."""
+    c = neighbour_sum(i, gp, gi, grid, data, mp)
+    cap = list_capacity(data[1])  # noqa: F821
+    if c > cap:
+        atomic_max(need, 0, c)  # noqa: F821
+        c = cap
+    cnt[i] = c
+
+
+@kernel
+def k_list_ref(i, pos, ref):
+    """ref[:, i] = pos[:, i]: where entry i was at the build."""
+    ref[0, i] = pos[0, i]
+    ref[1, i] = pos[1, i]
+    ref[2, i] = pos[2, i]
+
+
+@kernel
+def k_list_moved(i, pos, ref, gp, gi, half2, moved):
+    """moved[0] = 1 if entry i is more than ``skin / 2`` from where it was at the build
+    (``half2 = (skin / 2)**2``; minimum image on periodic axes, so a wrap is not a move)."""
+    dx = min_image(pos[0, i] - ref[0, i], gp[6], gi[3])
+    dy = min_image(pos[1, i] - ref[1, i], gp[7], gi[4])
+    dz = min_image(pos[2, i] - ref[2, i], gp[8], gi[5])
+    if dx * dx + dy * dy + dz * dz > half2:
+        atomic_max(moved, 0, 1)  # noqa: F821
+
+
+@device
+def list_sum(k, gp, gi, lists, data, mp):
+    """Accumulate ``pair_term`` over entry ``k``'s stored candidates within the cutoff
+    (``gp[9]``): the same pairs, terms and cutoff test as :func:`neighbour_sum`."""
+    cnt = lists[1]
+    pos = data[0]
+    xk = pos[0, k]
+    yk = pos[1, k]
+    zk = pos[2, k]
+    px = gi[3]
+    py = gi[4]
+    pz = gi[5]
+    lx = gp[6]
+    ly = gp[7]
+    lz = gp[8]
+    cut2 = gp[9]
+    acc = pair_init(k, data, mp)  # noqa: F821
+    for s in range(cnt[k]):
+        j = list_item(lists, k, s)  # noqa: F821
+        rx = grid_min_image(pos[0, j] - xk, lx, px)  # noqa: F821
+        ry = grid_min_image(pos[1, j] - yk, ly, py)  # noqa: F821
+        rz = grid_min_image(pos[2, j] - zk, lz, pz)  # noqa: F821
+        r2 = rx * rx + ry * ry + rz * rz
+        if r2 < cut2:
+            acc = pair_term(acc, k, j, rx, ry, rz, r2, data, mp)  # noqa: F821
+    return acc
+
+
+@device
+def list_sum_all(k, gp, gi, lists, data, mp):
+    """:func:`list_sum` for a ``pair_term`` that applies its own radii (all within the cutoff):
+    every stored candidate is offered, with no cutoff branch, so the loop vectorises."""
+    cnt = lists[1]
+    pos = data[0]
+    xk = pos[0, k]
+    yk = pos[1, k]
+    zk = pos[2, k]
+    px = gi[3]
+    py = gi[4]
+    pz = gi[5]
+    lx = gp[6]
+    ly = gp[7]
+    lz = gp[8]
+    acc = pair_init(k, data, mp)  # noqa: F821
+    for s in range(cnt[k]):
+        j = list_item(lists, k, s)  # noqa: F821
+        rx = grid_min_image(pos[0, j] - xk, lx, px)  # noqa: F821
+        ry = grid_min_image(pos[1, j] - yk, ly, py)  # noqa: F821
+        rz = grid_min_image(pos[2, j] - zk, lz, pz)  # noqa: F821
+        acc = pair_term(acc, k, j, rx, ry, rz, rx * rx + ry * ry + rz * rz, data, mp)  # noqa: F821
+    return acc

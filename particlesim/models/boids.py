@@ -41,6 +41,7 @@ from .. import rng
 from ..grid import UniformGrid, grid_bindings
 from ..kernels import boids as kb
 from ..kernels.integrate import OPEN, PERIODIC, REFLECT
+from ..neighbour_list import VerletList
 from ..scene import SceneError
 from ..simulation import Simulation, initial_particles, register_model
 from ..state import ParticleState, register_attribute
@@ -155,7 +156,20 @@ class BoidsSimulation(Simulation):
         self.time = 0.0
 
         periodic = [x == "periodic" for x in box["boundary"]]
-        self.grid = UniformGrid(self.be, self.kernel_set, box["lo"], box["hi"], self.cutoff, periodic,
+        skin = b["skin"]
+        if skin is None:
+            skin = 0.2 * self.cutoff if self.rules == "reynolds" else 0.0
+        if skin > 0 and self.rules == "vicsek":
+            raise SceneError(src, "boids", "skin", "the Vicsek rules take no Verlet list (skin = 0)")
+        self.skin = float(skin)
+        ext = np.asarray(box["hi"], float) - np.asarray(box["lo"], float)
+        if skin > 0 and np.any(np.array(periodic) & (ext < 2 * (self.cutoff + skin))):
+            raise SceneError(src, "boids", "skin", f"{skin:g}: the neighbour radius plus the skin "
+                                                   f"({self.cutoff + skin:g}) must be at most half of every "
+                                                   f"periodic box length ({ext.min():g})")
+        # the grid's cells take the list's reach; the list pass tests the true cutoff
+        self.nlist = VerletList(self.be, self.precision, self.cutoff, skin) if skin > 0 else None
+        self.grid = UniformGrid(self.be, self.kernel_set, box["lo"], box["hi"], self.cutoff + skin, periodic,
                                 b["grid"], b["hash"], self.dtype, n, b["max_per_cell"])
         self._set_parameters()
         self._newvel = self.be.zeros((3, max(n, 1)), self.dtype) if self.rules == "vicsek" else None
@@ -304,17 +318,27 @@ class BoidsSimulation(Simulation):
         st = self.state
         return {"pos": st["pos"], "vel": st["vel"] if vel is None else vel}
 
-    def compute_forces(self, vel=None):
+    def compute_forces(self, vel=None, reuse=None):
         """Reynolds: force = mass * the prioritised steering acceleration at the current state.
-        Vicsek: the new velocities (:meth:`_vicsek_pass`). The MPI driver wraps this pass."""
+        Vicsek: the new velocities (:meth:`_vicsek_pass`). The MPI driver wraps this pass.
+
+        With a Verlet list (``[boids] skin > 0``) the pass walks the list, built when
+        ``reuse`` is False or (None) when some boid moved more than skin / 2 since the last
+        build; otherwise the 27-cell loop runs on a fresh grid."""
         if self.rules == "vicsek":
             return self._vicsek_pass()
         st = self.state
-        grid, order, data = self.grid.build(st.n, self._grid_arrays(vel), self.timer)
+        arrays = self._grid_arrays(vel)
+        if self.nlist is not None:
+            table, order, data = self.nlist.update(self.grid, st.n, arrays, self.timer, reuse)
+            ks, gp = self.kernel_set(self.nlist.pass_bindings(self.grid, own_cutoff=True)), self.nlist.gp
+        else:
+            table, order, data = self.grid.build(st.n, arrays, self.timer)
+            ks, gp = self.grid.ks, self.grid.gp
         with self.timer.phase("collide"):
-            self.grid.ks.launch("k_boids_steer", st.n, self.grid.gp, self.grid.gi, grid, order, data,
-                                self.mp, self.bp, self.bi, self.spheres, self.planes, self.path,
-                                st["waypoint"], st["inv_mass"], st["radius"], st["force"])
+            ks.launch("k_boids_steer", st.n, gp, self.grid.gi, table, order, data,
+                      self.mp, self.bp, self.bi, self.spheres, self.planes, self.path,
+                      st["waypoint"], st["inv_mass"], st["radius"], st["force"])
 
     def _step_once(self):
         st = self.state

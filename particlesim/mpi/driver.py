@@ -147,6 +147,7 @@ class MPISimulation:
         self._model_check = sim.check_finite
         self.n_owned = st.n
         self.n_ghost = 0
+        self._plan_n = None  # (owned, ghosts) of the last exchange: what a kept Verlet list indexes
         sim.mpi = self
         if self.size > 1:
             sim.compute_forces = self.compute_forces
@@ -232,9 +233,38 @@ class MPISimulation:
         pk = {k: arrays.get(id(v)) for k, v in kw.items()}
         return pa, pk
 
-    def compute_forces(self, *args, **kw):
-        """The model's force pass with migration and the ghost exchange before it (the hook)."""
+    def _list_reusable(self):
+        """Can every rank keep its Verlet list (and so its owned order and its ghosts) this step?
+        Collective. A due rebalance, a change of count or a move beyond skin/2 anywhere: no."""
+        from mpi4py import MPI
         sim, st = self.sim, self.sim.state
+        every = self.settings["balance_every"]
+        due = self.settings["balance"] and every and sim.step_count and sim.step_count % every == 0
+        local = (not due and st.n == self._n_after and self._plan_n == (self.n_owned, self.n_ghost)
+                 and sim.nlist.valid(st.n, st["pos"], sim.grid))
+        return bool(self.comm.allreduce(bool(local), op=MPI.LAND))
+
+    def compute_forces(self, *args, **kw):
+        """The model's force pass with migration and the ghost exchange before it (the hook).
+
+        A model with a Verlet list (``sim.nlist``) keeps its particles' slots while the list is
+        valid on every rank: no migration, the same ghosts, whose positions and velocities are
+        re-sent (``Halo.refresh``) instead of exchanged anew."""
+        sim, st = self.sim, self.sim.state
+        if getattr(sim, "nlist", None) is not None and self.dec.layers:
+            if self._list_reusable():
+                t = time.perf_counter()
+                st.n = self.n_owned + self.n_ghost
+                try:
+                    self.halo.refresh(sim.nlist.names)
+                    self.exchange_s += time.perf_counter() - t
+                    sim_forces = self._model_forces
+                    sim_forces(*args, reuse=True, **kw)
+                finally:
+                    st.n = self.n_owned
+                    self._n_after = st.n
+                return
+            kw = dict(kw, reuse=False)
         pa, pk = self._names_of(args, kw)
         t = time.perf_counter()
         if st.n != self._n_after:
@@ -260,6 +290,7 @@ class MPISimulation:
         finally:
             st.n = self.n_owned
             self._n_after = st.n
+        self._plan_n = (self.n_owned, self.n_ghost)
 
     def _sort_by_id(self):
         st = self.sim.state
@@ -421,6 +452,7 @@ class MPISimulation:
         ``/mpi`` (atomically); returns on every rank once the file is complete. Collective."""
         from . import checkpoint
         checkpoint.save(self, path)
+        self.sim._after_checkpoint()
 
     @classmethod
     def from_checkpoint(cls, path, backend="cpu", comm=None, **kw):

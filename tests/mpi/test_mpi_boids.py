@@ -33,3 +33,9 @@ def test_boids_trajectory_equals_serial(comm):
         if ok and not good:
             ok, msg = good, why
     collective_assert(comm, ok, msg)
+    # the Verlet list was kept between builds on every rank (ghosts refreshed, not exchanged),
+    # and every rank built it at the same steps
+    nl = par.sim.nlist
+    builds = comm.allgather(nl.builds)
+    collective_assert(comm, nl.builds < 100 and len(set(builds)) == 1,
+                      f"Verlet list builds per rank over 200 steps: {builds}")

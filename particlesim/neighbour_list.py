@@ -1,0 +1,195 @@
+"""The Verlet neighbour list: the grid's candidates within ``cutoff + skin``, kept for steps.
+
+The 27-cell loop tests every particle of 27 cells (about 6.4 times the cutoff sphere's
+volume) at every step. A Verlet list runs that loop only now and then, with the cutoff
+widened by a *skin*, and stores each particle's candidates; the steps in between visit the
+stored candidates only (about ``(1 + skin/cutoff)**3`` times the neighbours) and still test
+each pair against the true cutoff, so the pairs, terms and cutoff are exactly the grid
+loop's. The list stays valid while no particle has moved more than ``skin / 2`` since the
+build (then no pair can have closed from beyond ``cutoff + skin`` to within ``cutoff``);
+:meth:`VerletList.valid` checks that at every step, and a build follows when it fails.
+
+Storage follows JAX-MD's dense format: a table of ``capacity`` candidates per particle
+(rows on the CPU, columns on CUDA) and a count per particle. The build counts on past a full
+row and reports the largest count; the table is then regrown to ``multiplier`` times that
+and the build repeated, so nothing is ever dropped. (Packing the CPU rows end to end was
+tried: the pass was no faster at 65,536 boids, so the table is read as it is.)
+
+Between builds the particles keep their slots (no sort, no migration): the grid's
+:meth:`~particlesim.grid.UniformGrid.gather` refreshes the sorted copies in the build's
+order. Under MPI the ghosts keep their slots too: the driver re-sends their positions
+(:meth:`particlesim.mpi.halo.Halo.refresh`) instead of exchanging them anew, and the
+validity test is reduced over the ranks.
+"""
+import numpy as np
+
+from .grid import grid_bindings
+
+LAYOUTS = ("rows", "cols")
+
+
+class VerletList:
+    """A Verlet list built on a uniform grid whose cutoff is the interaction cutoff plus the skin.
+
+    The grid is passed to each call (an MPI rank replaces its grid when it rebalances); a
+    build of that grid by anyone else (an observable's pass) re-sorts it, and the list then
+    knows it is stale.
+
+    Parameters
+    ----------
+    backend : Backend
+    precision : "float32" | "float64"
+    cutoff : float, the interaction cutoff (length units)
+    skin : float > 0, the extra reach of the list (length units)
+    capacity : int, initial candidates per particle (the table grows as needed)
+    multiplier : float, headroom of a regrown table over the largest count
+    """
+
+    def __init__(self, backend, precision, cutoff, skin, capacity=32, multiplier=1.25):
+        if not skin > 0:
+            raise ValueError(f"Verlet list skin must be positive, got {skin}")
+        self.be, self.precision = backend, precision
+        self.cutoff, self.skin = float(cutoff), float(skin)
+        self.multiplier = float(multiplier)
+        # rows: one thread's candidates are contiguous; columns: consecutive GPU threads read
+        # consecutive words
+        self.layout = "rows" if backend.name == "cpu" else "cols"
+        self.dtype = np.float32 if precision == "float32" else np.float64
+        self.grid = None   # the grid of the last build
+        self._stamp = None  # (grid, its build count) at the last build
+        self.gp = None  # grid parameters of the list pass: the grid's, with the interaction cutoff
+        self._half2 = self.dtype((0.5 * skin) ** 2)
+        self._flag = backend.zeros(1, np.int32)
+        self._need = backend.zeros(1, np.int32)
+        self.capacity = max(int(capacity), 1)
+        self.nbr = self.cnt = self.ref = None
+        self.n = -1  # particles at the last build (-1: never built)
+        self.names = ()  # the state arrays the pass reads, as named at the last build
+        self.builds = 0
+        self.passes = 0
+        self.regrows = 0
+        self._lists = None
+        self._order = None
+
+    # -- the bindings -----------------------------------------------------------------------
+    def pass_bindings(self, grid, own_cutoff=False):
+        """Bindings that make a pair kernel's ``pair_sum`` walk this list (on ``grid``).
+
+        ``own_cutoff``: the model's ``pair_term`` applies its own radii, all within the
+        cutoff; every candidate is then offered to it with no cutoff branch (``list_sum_all``).
+        """
+        b = grid_bindings(grid.build_kind, grid.hash_kind, (bool(np.any(grid.periodic)),))
+        b.update(pair_sum="list_sum_all" if own_cutoff else "list_sum", list_item=f"list_item_{self.layout}")
+        return b
+
+    def _build_set(self, grid):
+        b = grid_bindings(grid.build_kind, grid.hash_kind, (bool(np.any(grid.periodic)),))
+        b.update(pair_init="list_init", grid_scan="scan_store", list_store=f"list_store_{self.layout}",
+                 list_capacity=f"list_capacity_{self.layout}")
+        return self.be.kernel_set(self.precision, b)
+
+    # -- storage ----------------------------------------------------------------------------
+    def _alloc(self, n, capacity):
+        be = self.be
+        rows = max(n, 1)
+        shape = (rows, capacity) if self.layout == "rows" else (capacity, rows)
+        if self.nbr is None or self.nbr.shape != shape:
+            self.nbr = be.empty(shape, np.int32)
+        if self.cnt is None or len(self.cnt) < rows:
+            self.cnt = be.empty(rows, np.int32)
+        self.capacity = capacity
+
+    # -- the life cycle ---------------------------------------------------------------------
+    def invalidate(self):
+        """Make the next :meth:`update` build (after a change of particles or of their slots)."""
+        self.n = -1
+
+    def valid(self, n, pos, grid):
+        """Is the list still valid for the first ``n`` particles at ``pos`` ((3, cap), state
+        order) on ``grid``? False before the first build, when the count grew, and when the grid
+        was rebuilt or replaced since. Local to this rank."""
+        if self.n < 0 or n > self.n or self.ref is None or self._stamp != (id(grid), grid.builds):
+            return False
+        if n == 0:
+            return True
+        be = self.be
+        self._build_set(grid).launch("k_list_moved", n, pos, self.ref, grid.gp, grid.gi, self._half2,
+                                     self._zero(self._flag))
+        return int(be.to_host(self._flag)[0]) == 0
+
+    def _zero(self, a):
+        if self.be.name == "cpu":
+            a[:] = 0
+        else:
+            a.copy_to_device(np.zeros(a.shape, a.dtype))
+        return a
+
+    def update(self, grid, n, arrays, timer=None, reuse=None):
+        """The list view ``(lists, order, data)`` of the first ``n`` particles on ``grid``.
+
+        ``arrays`` as for :meth:`UniformGrid.build` (positions first, state order).
+        ``reuse``: None tests :meth:`valid`; True or False is a decision taken outside
+        (the MPI driver reduces it over the ranks). A build runs the grid build and the
+        list build; a reuse only gathers the arrays in the build's order.
+        """
+        pos = arrays[next(iter(arrays))]
+        if reuse is None:
+            reuse = self.valid(n, pos, grid)
+        if reuse and n == self.n and self._stamp == (id(grid), grid.builds):
+            data = grid.gather(n, arrays, timer)
+        else:
+            data = self._build(grid, n, arrays, pos, timer)
+        self.passes += 1
+        return self._lists, self._order, data
+
+    def _build(self, grid, n, arrays, pos, timer):
+        be = self.be
+        if grid.cutoff < (self.cutoff + self.skin) * (1 - 1e-9):
+            raise ValueError(f"Verlet list: the grid's cutoff {grid.cutoff:g} is below cutoff + skin = "
+                             f"{self.cutoff + self.skin:g}")
+        table, order, data = grid.build(n, arrays, timer)
+        self.names = tuple(arrays)
+        if self.grid is not grid:
+            gp = be.to_host(grid.gp).astype(np.float64)
+            gp[9] = self.cutoff ** 2
+            self.gp = be.asarray(gp, self.dtype)
+            self.grid = grid
+        ks = self._build_set(grid)
+        with (timer.phase("list") if timer is not None else _null()):
+            for _ in range(8):
+                self._alloc(n, self.capacity)
+                ks.launch("k_list_build", n, grid.gp, grid.gi, table, (data[0], self.nbr), grid.gp,
+                          self.cnt, self._zero(self._need))
+                need = int(be.to_host(self._need)[0])
+                if need <= self.capacity:
+                    break
+                self.regrows += 1
+                self.capacity = int(np.ceil(need * self.multiplier))
+            else:
+                raise RuntimeError("Verlet list: the table did not settle after 8 regrowths")
+            if self.ref is None or self.ref.shape[1] < pos.shape[1]:
+                self.ref = be.empty(pos.shape, pos.dtype)
+            ks.launch("k_list_ref", n, pos, self.ref)
+            self._lists = (self.nbr, self.cnt)
+        self.n = n
+        self._stamp = (id(grid), grid.builds)
+        self.builds += 1
+        self._order = order
+        return data
+
+    def stats(self):
+        """Builds, passes, regrowths, capacity, and the mean and largest candidate count per
+        particle at the last build (a host copy of the counts)."""
+        c = self.be.to_host(self.cnt)[:max(self.n, 0)] if self.cnt is not None else np.zeros(0)
+        return {"builds": self.builds, "passes": self.passes, "regrows": self.regrows,
+                "capacity": self.capacity, "skin": self.skin,
+                "mean_candidates": float(c.mean()) if len(c) else 0.0,
+                "max_candidates": int(c.max()) if len(c) else 0}
+
+
+class _null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return False

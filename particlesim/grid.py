@@ -66,10 +66,11 @@ class UniformGrid:
     dtype : numpy float type of positions
     capacity : int, particle capacity
     max_per_cell : int, initial slots per cell for the atomic build
+    x_split : int, cells per cutoff along x (1: cells at least a cutoff wide on every axis)
     """
 
     def __init__(self, backend, kernel_set, lo, hi, cutoff, periodic, build="sort", hash_kind="linear",
-                 dtype=np.float64, capacity=1, max_per_cell=8):
+                 dtype=np.float64, capacity=1, max_per_cell=8, x_split=1):
         self.be = backend
         self._kernel_set = kernel_set
         self._periodic_any = bool(np.any(periodic))
@@ -87,13 +88,20 @@ class UniformGrid:
             raise ValueError("a periodic box must be at least twice the interaction cutoff along "
                              f"every periodic axis (extent {ext}, cutoff {cutoff})")
         dims = np.maximum(1, np.floor(ext / cutoff)).astype(np.int64)
+        # thin cells along x: a particle's x run then covers only [x - cutoff, x + cutoff]
+        # (2 + 1/m cutoffs instead of 3; the runs stay contiguous, the rows stay 9)
+        x_split = int(x_split)
+        if x_split < 1:
+            raise ValueError(f"x_split must be a whole number >= 1, got {x_split}")
+        dims[0] *= x_split
         if hash_kind == "morton" and np.any(dims > 1024):
             dims = np.minimum(dims, 1024)
+        self.x_split = x_split
         self.dims = dims
         self.cell = ext / dims
         self.lo, self.hi, self.periodic, self.cutoff = lo, hi, periodic, float(cutoff)
-        gp = np.concatenate([lo, 1.0 / self.cell, ext, [cutoff * cutoff]])
-        gi = np.concatenate([dims, periodic.astype(np.int64)])
+        gp = np.concatenate([lo, 1.0 / self.cell, ext, [cutoff * cutoff, cutoff]])
+        gi = np.concatenate([dims, periodic.astype(np.int64), [x_split]])
         self.gp = backend.asarray(gp, dtype)
         self.gi = backend.asarray(gi, np.int64)
         if hash_kind == "linear":

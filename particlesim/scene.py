@@ -250,6 +250,9 @@ SCHEMA = {
         # Verlet list skin (length units); 0: the 27-cell loop at every step; not set: 0.2 x the
         # neighbour radius for Reynolds, 0 for Vicsek (see particlesim/neighbour_list.py)
         "skin": (nonneg, None),
+        # grid cells per (cutoff + skin) along x: thin x cells make each row's run end within
+        # reach of the boid (2.5 cutoffs of candidates per row instead of 3)
+        "x_split": (integer(1), 2),
     },
     "output": {
         "path": (string, None),

@@ -15,7 +15,8 @@ HI = np.array([2.0, 1.5, 1.7])   # not a multiple of the cutoff: cells are stret
 CUT = 0.3
 
 
-def neighbour_sets(backend, build, hash_kind, pos, periodic, max_per_cell=8, lo=LO, hi=HI, cut=CUT):
+def neighbour_sets(backend, build, hash_kind, pos, periodic, max_per_cell=8, lo=LO, hi=HI, cut=CUT,
+                   x_split=1):
     be = get_backend(backend)
 
     def ks(grid_bindings):
@@ -23,7 +24,7 @@ def neighbour_sets(backend, build, hash_kind, pos, periodic, max_per_cell=8, lo=
                                          "pair_term": "nblist_term"})
 
     n = len(pos)
-    g = UniformGrid(be, ks, lo, hi, cut, periodic, build, hash_kind, np.float64, n, max_per_cell)
+    g = UniformGrid(be, ks, lo, hi, cut, periodic, build, hash_kind, np.float64, n, max_per_cell, x_split)
     dpos = be.asarray(pos.T)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", GridOverflow)
@@ -69,12 +70,15 @@ CASES = [("random", (False, False, False)), ("clustered", (False, False, False))
          ("outside", (False, False, False)), ("random", (True, True, True))]
 
 
+@pytest.mark.parametrize("x_split", [1, 3])
 @pytest.mark.parametrize("kind,periodic", CASES)
 @pytest.mark.parametrize("build,hash_kind", [("sort", "linear"), ("sort", "morton"), ("atomic", "linear")])
-def test_neighbours_equal_brute_force(backend, small_n, kind, periodic, build, hash_kind):
+def test_neighbours_equal_brute_force(backend, small_n, kind, periodic, build, hash_kind, x_split):
+    """Also with thin x cells (x_split = 3 cells per cutoff along x)."""
     rng = np.random.default_rng(zlib.crc32(repr((kind, periodic)).encode()))
     pos = make_positions(kind, small_n, rng, periodic)
-    got, _ = neighbour_sets(backend, build, hash_kind, pos, periodic)
+    got, g = neighbour_sets(backend, build, hash_kind, pos, periodic, x_split=x_split)
+    assert g.dims[0] == x_split * int(np.floor((HI[0] - LO[0]) / CUT))
     ref = brute_neighbours(pos, CUT, LO, HI, periodic)
     assert sum(map(len, ref)) > 0
     for i in range(len(pos)):
@@ -93,19 +97,22 @@ def test_atomic_overflow_regrows_and_matches_sort(backend, small_n):
     assert atomic == brute_neighbours(pos, CUT, LO, HI, (False,) * 3)
 
 
-def test_small_periodic_grids(backend):
-    """Periodic axes with 2 and 3 cells: every neighbour found once, none twice."""
+@pytest.mark.parametrize("x_split", [1, 2])
+def test_small_periodic_grids(backend, x_split):
+    """Periodic axes with 2 and 3 cells: every neighbour found once, none twice (also with
+    thin x cells, where the x run covers the whole row)."""
     rng = np.random.default_rng(9)
     lo, hi = np.zeros(3), np.array([0.6, 0.9, 1.3])   # 2, 3 and 4 cells of >= 0.3
     pos = rng.uniform(lo, hi, (40, 3))
-    got, g = neighbour_sets(backend, "sort", "linear", pos, (True,) * 3, lo=lo, hi=hi)
-    assert list(g.dims) == [2, 3, 4]
+    got, g = neighbour_sets(backend, "sort", "linear", pos, (True,) * 3, lo=lo, hi=hi, x_split=x_split)
+    assert list(g.dims) == [2 * x_split, 3, 4]
     assert got == brute_neighbours(pos, CUT, lo, hi, (True,) * 3)
 
 
-def test_far_outside_and_nan_never_read_out_of_bounds(backend):
+@pytest.mark.parametrize("x_split,periodic", [(1, False), (4, False), (4, True)])
+def test_far_outside_and_nan_never_read_out_of_bounds(backend, x_split, periodic):
     pos = np.array([[1e30, 0.5, 0.5], [-1e30, 0.5, 0.5], [np.nan, 0.5, 0.5],
                     [0.5, 0.5, 0.5], [0.55, 0.5, 0.5]])
-    got, _ = neighbour_sets(backend, "sort", "linear", pos, (False,) * 3)
+    got, _ = neighbour_sets(backend, "sort", "linear", pos, (periodic,) * 3, x_split=x_split)
     assert got[3] == {4} and got[4] == {3}
     assert got[0] == set() and got[1] == set()

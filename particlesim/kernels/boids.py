@@ -495,7 +495,7 @@ def boids_nn_term(acc, k, j, rx, ry, rz, r2, data, mp):
 def k_boids_nn(i, gp, gi, grid, order, data, mp, nn2, close):
     """nn2[owner] = squared nearest-neighbour distance (cutoff^2 if none within the cutoff);
     close[owner] = neighbours closer than d_min."""
-    acc = neighbour_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+    acc = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
     o = grid_owner(order, i)  # noqa: F821
     nn2[o] = acc[0]
     close[o] = acc[1]

@@ -84,7 +84,8 @@ def neighbour_sum(k, gp, gi, grid, data, mp):
     """Accumulate ``pair_term`` over every neighbour of entry ``k`` within the cutoff.
 
     Each (dy, dz) row of neighbour cells is split into at most two runs of consecutive x
-    cells (two only where a periodic x wraps). Grids whose consecutive cells are one
+    cells (two only where a periodic x wraps). With thin x cells (``gi[6] = m > 1`` cells per
+    cutoff) a run covers only the cells within a cutoff of the particle's x. Grids whose consecutive cells are one
     contiguous range (``grid_row_merge()``) scan a run as one range - 9 ranges instead of
     27 cells; the others visit the run's cells one by one.
     """
@@ -107,12 +108,34 @@ def neighbour_sum(k, gp, gi, grid, data, mp):
     cx = cell_coord(xk, gp[0], gp[3], gx)  # noqa: F821
     cy = cell_coord(yk, gp[1], gp[4], gy)  # noqa: F821
     cz = cell_coord(zk, gp[2], gp[5], gz)  # noqa: F821
-    xlo, xhi = axis_range(cx, gx, px)
     ylo, yhi = axis_range(cy, gy, py)
     zlo, zhi = axis_range(cz, gz, pz)
     # x runs: [a0, a1] and, where the row wraps, [b0, b1]
-    a0 = cx + xlo
-    a1 = cx + xhi - 1
+    if gi[6] == 1:
+        xlo, xhi = axis_range(cx, gx, px)
+        a0 = cx + xlo
+        a1 = cx + xhi - 1
+    else:
+        # thin x cells: the cells that [x - cutoff, x + cutoff] touches (widened by a hundredth
+        # of a cell, so rounding at a cell face cannot drop a pair)
+        f = (xk - gp[0]) * gp[3]
+        lim = real(3 * gx)  # noqa: F821  (far outside or NaN: bounded before it becomes an int)
+        if not (f > -lim):
+            f = -lim
+        if f > lim:
+            f = lim
+        w = gp[10] * gp[3] + real(0.01)  # noqa: F821
+        a0 = int(math.floor(f - w))  # noqa: F821
+        a1 = int(math.floor(f + w))  # noqa: F821
+        if px != 0 and a1 - a0 + 1 >= gx:
+            # a periodic run as long as the row: the row, once
+            a0 = 0
+            a1 = gx - 1
+        elif px == 0 or a0 < -gx or a1 >= 2 * gx:
+            # a wall (particles outside sit in the edge cells), or a particle more than a box
+            # length outside a periodic box: the cells in the box
+            a0 = min(max(a0, 0), gx - 1)
+            a1 = min(max(a1, 0), gx - 1)
     b0 = 0
     b1 = -1
     if a0 < 0:

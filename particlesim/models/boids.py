@@ -170,7 +170,7 @@ class BoidsSimulation(Simulation):
         # the grid's cells take the list's reach; the list pass tests the true cutoff
         self.nlist = VerletList(self.be, self.precision, self.cutoff, skin) if skin > 0 else None
         self.grid = UniformGrid(self.be, self.kernel_set, box["lo"], box["hi"], self.cutoff + skin, periodic,
-                                b["grid"], b["hash"], self.dtype, n, b["max_per_cell"])
+                                b["grid"], b["hash"], self.dtype, n, b["max_per_cell"], b["x_split"])
         self._set_parameters()
         self._newvel = self.be.zeros((3, max(n, 1)), self.dtype) if self.rules == "vicsek" else None
         # initial frames from the initial velocities
@@ -383,9 +383,18 @@ class BoidsSimulation(Simulation):
 
     def _nearest(self):
         st = self.state
-        grid, order, data = self.grid.build(st.n, self._grid_arrays())
-        self._nn_kernel_set().launch("k_boids_nn", st.n, self.grid.gp, self.grid.gi, grid, order, data,
-                                     self.nn_mp, st["boid_nn2"], st["boid_close"])
+        if self.nlist is not None:
+            # through the Verlet list (built only if it went stale): an output frame does not
+            # cost the next step a build
+            table, order, data = self.nlist.update(self.grid, st.n, self._grid_arrays())
+            b = self.nlist.pass_bindings(self.grid)
+            b.update(pair_init="boids_nn_init", pair_term="boids_nn_term")
+            ks, gp = self.be.kernel_set(self.precision, b), self.nlist.gp
+        else:
+            table, order, data = self.grid.build(st.n, self._grid_arrays())
+            ks, gp = self._nn_kernel_set(), self.grid.gp
+        ks.launch("k_boids_nn", st.n, gp, self.grid.gi, table, order, data, self.nn_mp, st["boid_nn2"],
+                  st["boid_close"])
 
     def observables(self):
         st = self.state

@@ -92,7 +92,8 @@ class VerletList:
     def _alloc(self, n, capacity):
         be = self.be
         rows = max(n, 1)
-        shape = (rows, capacity) if self.layout == "rows" else (capacity, rows)
+        # one spare slot per particle: the build's branch-free store writes there once full
+        shape = (rows, capacity + 1) if self.layout == "rows" else (capacity + 1, rows)
         if self.nbr is None or self.nbr.shape != shape:
             self.nbr = be.empty(shape, np.int32)
         if self.cnt is None or len(self.cnt) < rows:

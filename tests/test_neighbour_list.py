@@ -87,35 +87,24 @@ def owners(be, g, order, n):
 
 
 def stored_sets(be, vl, g, lists, order, n):
-    """Candidate sets per state index, read from the form the pass reads (``lists``: the
-    packed ``(flat, cnt, off)`` or the dense ``(nbr, cnt)``) and checked against the dense
-    table ``vl.nbr``; no entry twice, never the particle itself."""
+    """Candidate sets per state index, read from the form the pass reads (``lists``, the dense
+    ``(nbr, cnt)``); no entry twice, never the particle itself."""
     own = owners(be, g, order, n)
     assert sorted(own.tolist()) == list(range(n)), "order is not a permutation of the particles"
     cnt = be.to_host(lists[1])[:n].astype(np.int64)
     np.testing.assert_array_equal(cnt, be.to_host(vl.cnt)[:n])
     dense = be.to_host(vl.nbr)
     if vl.layout == "rows":
-        assert dense.shape[0] >= n and dense.shape[1] == vl.capacity
+        assert dense.shape[0] >= n and dense.shape[1] == vl.capacity + 1   # + the spare slot
         dense_rows = [dense[k, :cnt[k]] for k in range(n)]
     else:
-        assert dense.shape[1] >= n and dense.shape[0] == vl.capacity
+        assert dense.shape[1] >= n and dense.shape[0] == vl.capacity + 1
         dense_rows = [dense[:cnt[k], k] for k in range(n)]
     assert np.all(cnt <= vl.capacity)
-    if len(lists) == 3:
-        # the packed form (flat, cnt, off): entry k's candidates at flat[off[k]:off[k] + cnt[k]]
-        assert be.name == "cpu"
-        flat, off = be.to_host(lists[0]), be.to_host(lists[2])
-        assert off[0] == 0
-        np.testing.assert_array_equal(np.diff(off[:n + 1]), cnt)
-        rows = [flat[off[k]:off[k] + cnt[k]] for k in range(n)]
-        for k in range(n):
-            np.testing.assert_array_equal(rows[k], dense_rows[k], err_msg=f"packed row {k}")
-    else:
-        # the dense table itself (rows on the CPU, columns on CUDA)
-        assert len(lists) == 2
-        assert be.to_host(lists[0]).shape == dense.shape
-        rows = dense_rows
+    # the dense table itself (rows on the CPU, columns on CUDA)
+    assert len(lists) == 2
+    assert be.to_host(lists[0]).shape == dense.shape
+    rows = dense_rows
     sets = [None] * n
     for k in range(n):
         row = rows[k]
@@ -201,6 +190,23 @@ def test_overflow_regrows_and_drops_nothing(backend, small_n, build):
     assert max(map(len, ref2)) > cap
     assert vl.stats()["regrows"] > st["regrows"] and vl.capacity >= max(map(len, ref2))
     assert_sets_equal(stored_sets(be, vl, g, lists, order, n), ref2)
+
+
+@pytest.mark.parametrize("build", ["sort", "atomic"])
+def test_exactly_full_rows_keep_their_last_candidate(backend, small_n, build):
+    """Capacity equal to the largest count: the fullest rows end exactly at the table's edge,
+    and the candidates the build tests after that (out of reach) must not overwrite the last
+    kept one (they go to the spare slot)."""
+    rng = np.random.default_rng(12)
+    n = small_n
+    pos = make_positions("clustered", n, rng, NONE)
+    ref = brute_neighbours(pos, REACH, LO, HI, NONE)
+    need = max(map(len, ref))
+    be, g, vl = make_list(backend, n, NONE, build, capacity=need)
+    lists, order, _ = update(vl, g, n, {"pos": device_pos(be, pos)})
+    assert vl.stats()["regrows"] == 0 and vl.capacity == need
+    assert sum(len(r) == need for r in ref) >= 1
+    assert_sets_equal(stored_sets(be, vl, g, lists, order, n), ref)
 
 
 # -- 3. validity ---------------------------------------------------------------------------------
@@ -423,3 +429,33 @@ def test_boids_list_cpu_equals_cuda():
         out[be] = (h, sim.nlist.stats()["builds"])
     assert out["cpu"][1] == out["cuda"][1]
     assert_close(out["cuda"][0], out["cpu"][0], what="cuda vs cpu")
+
+
+def test_boids_list_pass_equals_grid_pass_every_step():
+    """On the same state at every step of a 160-step flock, the steering from the Verlet list
+    equals the steering from a fresh 27-cell pass (cutoff-wide cells, no skin): no pair is
+    ever missed between builds or at a build. (Trajectories cannot be compared this long:
+    the rules' hard radii turn round-off into O(1e-3) differences after ~130 steps.)"""
+    from particlesim.grid import UniformGrid
+    from particlesim.scene import load_scene
+    from particlesim.simulation import make_simulation
+    ov = ["particles.count=300", "scene.precision='float64'", "box.lo=[-8.0, -8.0, -4.0]",
+          "box.hi=[8.0, 8.0, 4.0]", "boids.spheres=[[0.0, 0.0, 0.0, 2.0], [5.0, -5.0, 1.0, 1.5]]"]
+    sim = make_simulation(load_scene("flock", ov))
+    assert sim.nlist is not None and sim.grid.x_split == 2
+    box = sim.scene["box"]
+    plain = UniformGrid(sim.be, sim.kernel_set, box["lo"], box["hi"], sim.cutoff, [True, True, False],
+                        "sort", "linear", sim.dtype, sim.state.n)
+    worst = 0.0
+    for _ in range(160):
+        st = sim.state
+        sim.compute_forces()
+        f_list = st["force"][:, :st.n].copy()
+        table, order, data = plain.build(st.n, sim._grid_arrays())
+        plain.ks.launch("k_boids_steer", st.n, plain.gp, plain.gi, table, order, data, sim.mp, sim.bp, sim.bi,
+                        sim.spheres, sim.planes, sim.path, st["waypoint"], st["inv_mass"], st["radius"],
+                        st["force"])
+        worst = max(worst, float(np.abs(f_list - st["force"][:, :st.n]).max()))
+        sim.step(1)
+    assert worst < 1e-10, f"list and grid steering differ by {worst}"
+    assert 5 <= sim.nlist.builds < 160

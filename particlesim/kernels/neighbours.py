@@ -212,7 +212,9 @@ def list_store_rows(nbr, k, s, j):
 
 @device
 def list_capacity_rows(nbr):
-    return nbr.shape[1]
+    """Candidates a row holds; the table has one more column, where the build's branch-free
+    store puts the candidates that do not count (so they never land on a kept one)."""
+    return nbr.shape[1] - 1
 
 
 @device
@@ -227,7 +229,7 @@ def list_store_cols(nbr, k, s, j):
 
 @device
 def list_capacity_cols(nbr):
-    return nbr.shape[0]
+    return nbr.shape[0] - 1
 
 
 @device
@@ -240,12 +242,13 @@ def scan_store(acc, k, b, e, h, grid, xk, yk, zk, lx, ly, lz, px, py, pz, cut2, 
     """``grid_scan`` of the list build: store each entry of b..e-1 within the cutoff in entry
     ``k``'s row of the table ``data[1]``; ``acc`` counts them, on past the row's capacity.
 
-    Every candidate is written (at the current count, or over the last slot once the row is
-    full) and the count advances by 0 or 1: no branch on an unpredictable distance test.
+    Every candidate is written, at the current count (or, once the row is full, in the spare
+    slot past its end), and the count advances by 0 or 1: no branch on an unpredictable
+    distance test. A candidate that does not count is overwritten by the next one.
     """
     pos = data[0]
     nbr = data[1]
-    last = list_capacity(nbr) - 1  # noqa: F821
+    last = list_capacity(nbr)  # noqa: F821  (the spare slot)
     for s in range(b, e):
         j = grid_item(grid, h, s)  # noqa: F821
         rx = grid_min_image(pos[0, j] - xk, lx, px)  # noqa: F821

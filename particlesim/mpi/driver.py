@@ -123,7 +123,7 @@ class MPISimulation:
         if grid is not None:
             self._g0 = {"lo": grid.lo.copy(), "hi": grid.hi.copy(), "dims": grid.dims.copy(),
                         "periodic": grid.periodic.copy(), "cutoff": grid.cutoff, "build": grid.build_kind,
-                        "hash": grid.hash_kind, "max_per_cell": grid.max_per_cell}
+                        "hash": grid.hash_kind, "max_per_cell": grid.max_per_cell, "x_split": grid.x_split}
             g = int(grid.dims[axis])
             width = grid.cell[axis]
             reach = grid.cutoff + float(self.settings["skin"])
@@ -148,6 +148,7 @@ class MPISimulation:
         self.n_owned = st.n
         self.n_ghost = 0
         self._plan_n = None  # (owned, ghosts) of the last exchange: what a kept Verlet list indexes
+        self._next_balance = None  # step of the next balance check (set from the first step's count)
         sim.mpi = self
         if self.size > 1:
             sim.compute_forces = self.compute_forces
@@ -183,7 +184,8 @@ class MPISimulation:
         g0 = self._g0
         sim.grid = None  # free the serial tables first
         sim.grid = UniformGrid(sim.be, sim.kernel_set, g0["lo"], g0["hi"], g0["cutoff"], g0["periodic"],
-                               g0["build"], g0["hash"], sim.dtype, max(sim.state.n, 1), g0["max_per_cell"])
+                               g0["build"], g0["hash"], sim.dtype, max(sim.state.n, 1), g0["max_per_cell"],
+                               g0["x_split"])
 
     def local_histogram(self):
         """Owned particles per global slab-axis cell (int64, length g)."""
@@ -235,12 +237,10 @@ class MPISimulation:
 
     def _list_reusable(self):
         """Can every rank keep its Verlet list (and so its owned order and its ghosts) this step?
-        Collective. A due rebalance, a change of count or a move beyond skin/2 anywhere: no."""
+        Collective. A change of count or of the ghosts, or a move beyond skin/2 anywhere: no."""
         from mpi4py import MPI
         sim, st = self.sim, self.sim.state
-        every = self.settings["balance_every"]
-        due = self.settings["balance"] and every and sim.step_count and sim.step_count % every == 0
-        local = (not due and st.n == self._n_after and self._plan_n == (self.n_owned, self.n_ghost)
+        local = (st.n == self._n_after and self._plan_n == (self.n_owned, self.n_ghost)
                  and sim.nlist.valid(st.n, st["pos"], sim.grid))
         return bool(self.comm.allreduce(bool(local), op=MPI.LAND))
 
@@ -272,8 +272,14 @@ class MPISimulation:
             self._sort_by_id()
         self.n_owned = st.n
         every = self.settings["balance_every"]
-        if self.settings["balance"] and every and sim.step_count and sim.step_count % every == 0:
+        if self._next_balance is None and every:
+            # the first multiple of ``every`` from here (a resumed run keeps the schedule)
+            self._next_balance = max(every, -(-sim.step_count // every) * every)
+        if self.settings["balance"] and every and sim.step_count >= self._next_balance:
+            # every ``every`` steps; with a Verlet list, at the first build from then on, so
+            # the list is built at the same steps as in a serial run
             self.rebalance(force=False)
+            self._next_balance = (sim.step_count // every + 1) * every
         moved = self.migrator.migrate()
         n = st.n
         self.n_owned = n

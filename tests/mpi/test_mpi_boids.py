@@ -20,12 +20,16 @@ def _scene():
 
 
 def test_boids_trajectory_equals_serial(comm):
+    """120 steps: the summation order differs from serial (ghosts, slab-local sort), and this
+    flock turns round-off into exponential growth after step ~150 (measured: 5e-14 at 141,
+    1e-8 at 176, 2e-5 at 197, the same between two serial runs that differ only in the
+    grid's cell layout); a missed or doubled pair would show at once at O(1e-2)."""
     sc = _scene()
     ser = make_simulation(sc)
     par = MPISimulation(sc)
     names = ("pos", "vel", "id", "heading")
     ok, msg = True, ""
-    for k in range(0, 200, 4):
+    for k in range(0, 120, 4):
         ser.step(4)
         par.step(4)
         good, why = compare_to_serial(par, ser, k + 4, names,
@@ -37,5 +41,5 @@ def test_boids_trajectory_equals_serial(comm):
     # and every rank built it at the same steps
     nl = par.sim.nlist
     builds = comm.allgather(nl.builds)
-    collective_assert(comm, nl.builds < 100 and len(set(builds)) == 1,
-                      f"Verlet list builds per rank over 200 steps: {builds}")
+    collective_assert(comm, nl.builds < 60 and len(set(builds)) == 1 and nl.builds == ser.nlist.builds,
+                      f"Verlet list builds per rank over 120 steps: {builds} (serial {ser.nlist.builds})")

@@ -167,9 +167,10 @@ def format_fountain(r):
 
 # -- boids (issue 4) -----------------------------------------------------------------------
 
-def boids_scene(n=65536, precision="float32", grid="sort", hash_kind="linear", rules="reynolds"):
+def boids_scene(n=65536, precision="float32", grid="sort", hash_kind="linear", rules="reynolds", skin=None):
     """The ``flock`` scene (or ``vicsek``) with ``n`` boids at the scene's own density: the box
-    grows with n (x, y, and for flock z), the obstacles stay where they are."""
+    grows with n (x, y, and for flock z), the obstacles stay where they are. ``skin``: the
+    Verlet list's (None: the scene's default; 0: the 27-cell loop at every step)."""
     name = "flock" if rules == "reynolds" else "vicsek"
     base = load_scene(name)
     lo, hi = base["box"]["lo"], base["box"]["hi"]
@@ -182,16 +183,19 @@ def boids_scene(n=65536, precision="float32", grid="sort", hash_kind="linear", r
         lo, hi = lo * [f, f, 1], hi * [f, f, 1]
     ov = [f"particles.count={n}", f"scene.precision='{precision}'", f"boids.grid='{grid}'",
           f"boids.hash='{hash_kind}'", f"box.lo={list(map(float, lo))}", f"box.hi={list(map(float, hi))}"]
+    if skin is not None:
+        ov.append(f"boids.skin={float(skin)}")
     return load_scene(name, ov)
 
 
 def bench_boids(n=65536, steps=100, grid="sort", hash_kind="linear", backend="cpu", precision="float32",
-                repeats=3, warmup=5, rules="reynolds"):
+                repeats=3, warmup=5, rules="reynolds", skin=None):
     """Boid-steps per second of the ``flock`` scene (random start) at ``n`` boids."""
     from .models.boids import BoidsSimulation
-    scene = boids_scene(n, precision, grid, hash_kind, rules)
+    scene = boids_scene(n, precision, grid, hash_kind, rules, skin)
     sim, compile_s, walls, prof = _time_fresh_runs(
         lambda **kw: BoidsSimulation(scene, backend=backend, precision=precision, **kw), steps, repeats, warmup)
+    vl = prof.nlist.stats() if prof.nlist is not None else None  # before the observables' pass
     obs = prof.observables()
     best = min(walls)
     return {
@@ -206,6 +210,9 @@ def bench_boids(n=65536, steps=100, grid="sort", hash_kind="linear", backend="cp
         "machine": platform.processor() or platform.machine(),
         "simulator": bool(getattr(sim.be.target, "simulator", False)),
         "polarisation_after": obs["polarisation"], "nn_mean_after": obs["nn_mean"],
+        "skin": prof.skin, "x_split": prof.grid.x_split,
+        # the profiled run's list: builds over its steps, candidates at its last build
+        "verlet_list": vl,
     }
 
 
@@ -213,4 +220,7 @@ def format_boids(r):
     ph = ", ".join(f"{k} {v * 1e3 / r['steps']:.3f}" for k, v in r["phase_s"].items())
     return (f"boids ({r['rules']}) n={r['n']} steps={r['steps']} backend={r['backend']} grid={r['grid']} "
             f"hash={r['hash']} precision={r['precision']}: {r['wall_s_min']:.3f} s, "
-            f"{r['particle_steps_per_s'] / 1e6:.2f} M boid-steps/s (threads {r['threads']}); ms/step: {ph}")
+            f"{r['particle_steps_per_s'] / 1e6:.2f} M boid-steps/s (threads {r['threads']}); ms/step: {ph}"
+            + (f"; Verlet list skin {r['skin']:g}: {r['verlet_list']['builds']} builds in "
+               f"{r['verlet_list']['passes']} passes, {r['verlet_list']['mean_candidates']:.1f} candidates/boid"
+               if r["verlet_list"] else "; no Verlet list (skin 0)"))

@@ -193,7 +193,7 @@ def cmd_bench(a):
         if a.n <= 0 or a.steps <= 0:
             return _fail("bench: --n and --steps must be positive")
         rec = bench_boids(a.n, a.steps, a.grid, a.hash, a.backend, a.precision, a.repeats,
-                          rules="reynolds" if a.model == "boids" else "vicsek")
+                          rules="reynolds" if a.model == "boids" else "vicsek", skin=a.skin)
         print(dumps(rec) if a.json else format_boids(rec))
         return 0
     if a.model != "dem":
@@ -245,6 +245,8 @@ def build_parser():
     b.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
     b.add_argument("--precision", choices=("float32", "float64"), default="float32")
     b.add_argument("--repeats", type=int, default=3)
+    b.add_argument("--skin", type=float, default=None,
+                   help="boids: Verlet list skin (default: the scene's; 0: the 27-cell loop every step)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
     from .render.command import add_parser as add_render_parser

@@ -459,3 +459,14 @@ def test_boids_list_pass_equals_grid_pass_every_step():
         sim.step(1)
     assert worst < 1e-10, f"list and grid steering differ by {worst}"
     assert 5 <= sim.nlist.builds < 160
+
+
+def test_scene_errors_name_the_key():
+    """A skin the model cannot take is one SceneError naming [boids] skin."""
+    from particlesim.models.boids import BoidsSimulation
+    from particlesim.scene import SceneError, load_scene
+    with pytest.raises(SceneError, match=r"boids.*skin.*Vicsek"):
+        BoidsSimulation(load_scene("vicsek", ["boids.skin=0.2"]))
+    # flock: a 40 m periodic box, radius 2.5: a reach of 20.5 is more than half the box
+    with pytest.raises(SceneError, match=r"boids.*skin.*half of every periodic box length"):
+        BoidsSimulation(load_scene("flock", ["boids.skin=18.0"]))

@@ -76,10 +76,10 @@ class VerletList:
         """Bindings that make a pair kernel's ``pair_sum`` walk this list (on ``grid``).
 
         ``own_cutoff``: the model's ``pair_term`` applies its own radii, all within the
-        cutoff; every candidate is then offered to it with no cutoff branch (``list_sum_all``).
+        cutoff; every candidate is then offered to it with no cutoff branch (``any_distance``).
         """
         b = grid_bindings(grid.build_kind, grid.hash_kind, (bool(np.any(grid.periodic)),))
-        b.update(pair_sum="list_sum_all" if own_cutoff else "list_sum", list_item=f"list_item_{self.layout}")
+        b.update(pair_sum="list_sum", list_accept="any_distance" if own_cutoff else "within_cutoff", list_item=f"list_item_{self.layout}")
         return b
 
     def _build_set(self, grid):

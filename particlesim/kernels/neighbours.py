@@ -292,9 +292,22 @@ def k_list_moved(i, pos, ref, gp, gi, half2, moved):
 
 
 @device
+def within_cutoff(r2, cut2):
+    return r2 < cut2
+
+
+@device
+def any_distance(r2, cut2):
+    """``list_accept`` for a ``pair_term`` that applies its own radii, all within the cutoff:
+    every candidate is offered, and with no branch left the loop vectorises."""
+    return True
+
+
+@device
 def list_sum(k, gp, gi, lists, data, mp):
-    """Accumulate ``pair_term`` over entry ``k``'s stored candidates within the cutoff
-    (``gp[9]``): the same pairs, terms and cutoff test as :func:`neighbour_sum`."""
+    """Accumulate ``pair_term`` over entry ``k``'s stored candidates that ``list_accept``
+    (``within_cutoff``: the same pairs, terms and cutoff test, ``gp[9]``, as
+    :func:`neighbour_sum`)."""
     cnt = lists[1]
     pos = data[0]
     xk = pos[0, k]
@@ -314,31 +327,7 @@ def list_sum(k, gp, gi, lists, data, mp):
         ry = grid_min_image(pos[1, j] - yk, ly, py)  # noqa: F821
         rz = grid_min_image(pos[2, j] - zk, lz, pz)  # noqa: F821
         r2 = rx * rx + ry * ry + rz * rz
-        if r2 < cut2:
+        if list_accept(r2, cut2):  # noqa: F821
             acc = pair_term(acc, k, j, rx, ry, rz, r2, data, mp)  # noqa: F821
     return acc
 
-
-@device
-def list_sum_all(k, gp, gi, lists, data, mp):
-    """:func:`list_sum` for a ``pair_term`` that applies its own radii (all within the cutoff):
-    every stored candidate is offered, with no cutoff branch, so the loop vectorises."""
-    cnt = lists[1]
-    pos = data[0]
-    xk = pos[0, k]
-    yk = pos[1, k]
-    zk = pos[2, k]
-    px = gi[3]
-    py = gi[4]
-    pz = gi[5]
-    lx = gp[6]
-    ly = gp[7]
-    lz = gp[8]
-    acc = pair_init(k, data, mp)  # noqa: F821
-    for s in range(cnt[k]):
-        j = list_item(lists, k, s)  # noqa: F821
-        rx = grid_min_image(pos[0, j] - xk, lx, px)  # noqa: F821
-        ry = grid_min_image(pos[1, j] - yk, ly, py)  # noqa: F821
-        rz = grid_min_image(pos[2, j] - zk, lz, pz)  # noqa: F821
-        acc = pair_term(acc, k, j, rx, ry, rz, rx * rx + ry * ry + rz * rz, data, mp)  # noqa: F821
-    return acc

@@ -18,15 +18,16 @@ from .scene import load_scene
 from .simulation import Simulation
 
 
-def dem_scene(n, grid="sort", hash_kind="linear", precision="float32"):
-    """The cube scene with ``n`` particles; the box grows so the lattice always fits."""
+def dem_scene(n, grid="sort", hash_kind="linear", precision="float32", skin=0.0):
+    """The cube scene with ``n`` particles; the box grows so the lattice always fits.
+    ``skin``: the contact pass's Verlet list skin (0: the 27-cell loop at every pass)."""
     import math
     side = math.ceil(round(n ** (1 / 3), 9))
     r = 1.0 / 64
     half = max(1.0, 1.0 + (side * 2 * r - 2.0) / 2 + 4 * r)
     ov = [f"particles.count={n}", f"collisions.grid='{grid}'", f"collisions.hash='{hash_kind}'",
           f"scene.precision='{precision}'", f"box.lo=[{-half}, {-half}, {-half}]",
-          f"box.hi=[{half}, {half}, {half}]"]
+          f"box.hi=[{half}, {half}, {half}]", f"collisions.skin={float(skin or 0.0)}"]
     return load_scene("cube", ov)
 
 
@@ -56,9 +57,9 @@ def _time_fresh_runs(make, steps, repeats, warmup):
 
 
 def bench_dem(n=65536, steps=100, grid="sort", hash_kind="linear", backend="cpu", precision="float32",
-              repeats=3, warmup=5):
+              repeats=3, warmup=5, skin=0.0):
     """Run the DEM benchmark; returns a dict record (see module docstring)."""
-    scene = dem_scene(n, grid, hash_kind, precision)
+    scene = dem_scene(n, grid, hash_kind, precision, skin)
     sim, compile_s, walls, prof = _time_fresh_runs(
         lambda **kw: Simulation(scene, backend=backend, precision=precision, **kw), steps, repeats, warmup)
     best = min(walls)
@@ -73,6 +74,7 @@ def bench_dem(n=65536, steps=100, grid="sort", hash_kind="linear", backend="cpu"
         "machine": platform.processor() or platform.machine(),
         "simulator": bool(getattr(sim.be.target, "simulator", False)),
         "dt_over_tc": sim.dt_over_tc(),
+        "skin": float(skin or 0.0), "verlet_list": prof.nlist.stats() if prof.nlist is not None else None,
     }
 
 
@@ -81,7 +83,10 @@ def format_record(r):
     return (f"dem n={r['n']} steps={r['steps']} backend={r['backend']} grid={r['grid']} "
             f"hash={r['hash']} precision={r['precision']}: {r['wall_s_min']:.3f} s, "
             f"{r['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s "
-            f"(threads {r['threads']}); ms/step: {ph}")
+            f"(threads {r['threads']}); ms/step: {ph}"
+            + (f"; Verlet list skin {r['skin']:g}: {r['verlet_list']['builds']} builds in "
+               f"{r['verlet_list']['passes']} passes, {r['verlet_list']['mean_candidates']:.1f} candidates"
+               if r.get("verlet_list") else ""))
 
 
 def dumps(r):

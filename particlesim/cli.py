@@ -200,7 +200,7 @@ def cmd_bench(a):
         return _fail(f"bench: unknown case {a.model!r}; available: dem, fountain, boids, vicsek, suite")
     if a.n <= 0 or a.steps <= 0:
         return _fail("bench: --n and --steps must be positive")
-    rec = bench_dem(a.n, a.steps, a.grid, a.hash, a.backend, a.precision, a.repeats)
+    rec = bench_dem(a.n, a.steps, a.grid, a.hash, a.backend, a.precision, a.repeats, skin=a.skin or 0.0)
     print(dumps(rec) if a.json else format_record(rec))
     return 0
 
@@ -246,7 +246,7 @@ def build_parser():
     b.add_argument("--precision", choices=("float32", "float64"), default="float32")
     b.add_argument("--repeats", type=int, default=3)
     b.add_argument("--skin", type=float, default=None,
-                   help="boids: Verlet list skin (default: the scene's; 0: the 27-cell loop every step)")
+                   help="boids and dem: Verlet list skin (default: the scene's; 0: the 27-cell loop every step)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
     from .render.command import add_parser as add_render_parser

@@ -212,6 +212,8 @@ SCHEMA = {
         "grid": (choice("sort", "atomic"), "sort"),
         "hash": (choice("linear", "morton"), "linear"),
         "max_per_cell": (integer(1), 8),
+        # Verlet list skin (length units); 0: the 27-cell loop at every force pass
+        "skin": (nonneg, 0.0),
     },
     # [boids]: the Reynolds / Vicsek model (scene.model = "boids"); see particlesim/models/boids.py
     "boids": {

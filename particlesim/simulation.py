@@ -14,7 +14,8 @@ from . import contact, rng
 from .backend import get_backend
 from .grid import UniformGrid
 from .kernels.integrate import OPEN, PERIODIC, REFLECT
-from .scene import Scene, load_scene
+from .neighbour_list import VerletList
+from .scene import Scene, SceneError, load_scene
 from .state import ParticleState
 from .timing import PhaseTimer
 from .accuracy import time_step
@@ -106,6 +107,8 @@ class Simulation:
 
     #: True: the contact model reads per-particle radius and mass (set by polydisperse models)
     polydisperse = False
+    #: the Verlet list of the model's pair pass, if it keeps one (None: the 27-cell loop)
+    nlist = None
 
     def _bind_run(self, scene, backend, precision):
         """What every model's set-up starts with: the validated scene (a name, a path or a
@@ -175,8 +178,16 @@ class Simulation:
             self.mp = self.be.asarray([k, eta, zeta, c["shear"], c["attraction"], 2 * self._radius, m_eff,
                                        eta + 2 * zeta * math.sqrt(m_eff * k)], self.dtype)
             periodic = [b == "periodic" for b in box["boundary"]]
-            self.grid = UniformGrid(self.be, self.kernel_set, box["lo"], box["hi"], 2 * self._radius, periodic,
-                                    c["grid"], c["hash"], self.dtype, n, c["max_per_cell"])
+            skin = float(c["skin"])
+            ext = np.asarray(box["hi"], float) - np.asarray(box["lo"], float)
+            if skin > 0 and np.any(np.array(periodic) & (ext < 2 * (2 * self._radius + skin))):
+                raise SceneError(scene.source, "collisions", "skin",
+                                 f"{skin:g}: the contact distance plus the skin ({2 * self._radius + skin:g}) "
+                                 f"must be at most half of every periodic box length ({ext.min():g})")
+            # the grid's cells take the list's reach; the list pass tests the contact cutoff
+            self.nlist = VerletList(self.be, self.precision, 2 * self._radius, skin) if skin > 0 else None
+            self.grid = UniformGrid(self.be, self.kernel_set, box["lo"], box["hi"], 2 * self._radius + skin,
+                                    periodic, c["grid"], c["hash"], self.dtype, n, c["max_per_cell"])
             self._choose_substeps()
             if self.integrator == "velocity-verlet":
                 self.compute_forces()
@@ -270,17 +281,24 @@ class Simulation:
             arrays.update(radius=st["radius"], inv_mass=st["inv_mass"])
         return arrays
 
-    def compute_forces(self, vel=None):
+    def compute_forces(self, vel=None, reuse=None):
         """force = sum of pair forces at the current positions (zero without collisions).
 
-        ``vel``: the velocities the contact model sees (default: the state's)."""
+        ``vel``: the velocities the contact model sees (default: the state's). With a Verlet
+        list (``[collisions] skin > 0``) the pass walks the list, rebuilt when ``reuse`` is
+        False or (None) when a sphere has moved more than skin / 2 since the last build."""
         if not self.collisions:
             return
         st = self.state
-        grid, order, data = self.grid.build(st.n, self._grid_arrays(vel), self.timer)
+        arrays = self._grid_arrays(vel)
+        if self.nlist is not None:
+            table, order, data = self.nlist.update(self.grid, st.n, arrays, self.timer, reuse)
+            ks, gp = self.kernel_set(self.nlist.pass_bindings(self.grid)), self.nlist.gp
+        else:
+            table, order, data = self.grid.build(st.n, arrays, self.timer)
+            ks, gp = self.grid.ks, self.grid.gp
         with self.timer.phase("collide"):
-            self.grid.ks.launch("k_pair_force", st.n, self.grid.gp, self.grid.gi, grid, order, data,
-                           self.mp, st["force"])
+            ks.launch("k_pair_force", st.n, gp, self.grid.gi, table, order, data, self.mp, st["force"])
 
     def _integrate(self, kernel):
         st = self.state

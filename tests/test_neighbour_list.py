@@ -470,3 +470,23 @@ def test_scene_errors_name_the_key():
     # flock: a 40 m periodic box, radius 2.5: a reach of 20.5 is more than half the box
     with pytest.raises(SceneError, match=r"boids.*skin.*half of every periodic box length"):
         BoidsSimulation(load_scene("flock", ["boids.skin=18.0"]))
+
+
+@pytest.mark.parametrize("build", ["sort", "atomic"])
+def test_dem_contacts_through_the_list_equal_the_grid_loop(build):
+    """The cube scene (float64) with a contact Verlet list follows the plain 27-cell run to
+    round-off, and keeps its list for many steps (the spheres move little per step)."""
+    from particlesim.scene import load_scene
+    from particlesim.simulation import Simulation
+    ov = ["particles.count=512", "scene.precision='float64'", f"collisions.grid='{build}'"]
+    plain = Simulation(load_scene("cube", ov))
+    listed = Simulation(load_scene("cube", ov + ["collisions.skin=0.004"]))
+    assert plain.nlist is None and listed.nlist is not None
+    plain.step(300)
+    listed.step(300)
+    a, b = plain.host_state(("pos", "vel")), listed.host_state(("pos", "vel"))
+    np.testing.assert_allclose(b["pos"], a["pos"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b["vel"], a["vel"], rtol=0, atol=1e-12 * max(1.0, np.abs(a["vel"]).max()))
+    assert 1 <= listed.nlist.builds < 100
+    listed.compute_forces()   # the state the last step ended on: the spheres are in contact
+    assert np.count_nonzero(np.abs(listed.state["force"][:, :listed.state.n]).sum(axis=0)) > 400

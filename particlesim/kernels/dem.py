@@ -86,8 +86,9 @@ def dem_term(acc, k, j, rx, ry, rz, r2, data, mp):
 
 @kernel
 def k_pair_force(i, gp, gi, grid, order, data, mp, force):
-    """force[:, owner(i)] = sum of pair_term over entry i's neighbours (a 3-vector model)."""
-    acc = neighbour_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+    """force[:, owner(i)] = sum of pair_term over entry i's neighbours (a 3-vector model);
+    ``pair_sum`` is the 27-cell loop or a Verlet list's."""
+    acc = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
     o = grid_owner(order, i)  # noqa: F821
     force[0, o] = acc[0]
     force[1, o] = acc[1]

@@ -255,8 +255,12 @@ class MPISimulation:
             if self._list_reusable():
                 t = time.perf_counter()
                 st.n = self.n_owned + self.n_ghost
+                # what the pass reads: the list's arrays, and any state array passed in their
+                # place (DEM's predicted velocities)
+                pa, pk = self._names_of(args, kw)
+                names = tuple(dict.fromkeys(list(sim.nlist.names) + [x for x in pa + list(pk.values()) if x]))
                 try:
-                    self.halo.refresh(sim.nlist.names)
+                    self.halo.refresh(names)
                     self.exchange_s += time.perf_counter() - t
                     sim_forces = self._model_forces
                     sim_forces(*args, reuse=True, **kw)

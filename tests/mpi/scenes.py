@@ -36,9 +36,10 @@ def _velocities(n, seed, scale):
     return (rs.uniform(-1, 1, (n, 3)) * scale).tolist()
 
 
-def mixing_scene(n=300, boundary=("reflect", "periodic", "periodic"), mpi=None, seed=5, speed=0.0015):
+def mixing_scene(n=300, boundary=("reflect", "periodic", "periodic"), mpi=None, seed=5, speed=0.0015, skin=0.0):
     """Spheres at random places with random velocities in a 0.4-box: over 200 steps they cross
-    the slab faces and the periodic boundaries many times and collide."""
+    the slab faces and the periodic boundaries many times and collide. ``skin``: the contact
+    pass's Verlet list (0: none)."""
     raw = {
         "scene": {"name": "mpi-mixing", "dt": 0.04, "steps": 200, "precision": "float64",
                   "integrator": "velocity-verlet", "seed": seed, "check_every": 10},
@@ -46,7 +47,7 @@ def mixing_scene(n=300, boundary=("reflect", "periodic", "periodic"), mpi=None, 
                 "wall_restitution": 0.8},
         "particles": {"count": n, "radius": 0.0125, "mass": 1.0, "init": "random",
                       "velocities": _velocities(n, seed, speed / 0.04)},
-        "collisions": {"stiffness": 1.0, "damping": 0.02, "shear": 0.1, "attraction": 0.0},
+        "collisions": {"stiffness": 1.0, "damping": 0.02, "shear": 0.1, "attraction": 0.0, "skin": skin},
         "output": {"every": 50},
     }
     if mpi:

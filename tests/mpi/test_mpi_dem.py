@@ -10,14 +10,16 @@ from scenes import cluster_scene, collective_assert, compare_to_serial, mixing_s
 RTOL = 1e-9
 
 
-@pytest.mark.parametrize("case", ["walls-periodic-z", "periodic-x"])
+@pytest.mark.parametrize("case", ["walls-periodic-z", "periodic-x", "periodic-x-verlet-list"])
 def test_dem_trajectory_equals_serial(comm, case):
     if case == "walls-periodic-z":
         sc = mixing_scene(300, ("reflect", "periodic", "periodic"), mpi={"balance_every": 25})
         steps = 200
     else:
+        # with a Verlet list (skin = half a radius) the ghosts are kept and refreshed between builds
+        skin = 0.00625 if case.endswith("list") else 0.0
         sc = mixing_scene(300, ("periodic", "periodic", "periodic"), mpi={"axis": "x", "balance_every": 10},
-                          seed=11)
+                          seed=11, skin=skin)
         steps = 120
     ser = Simulation(sc)
     par = MPISimulation(sc)
@@ -33,6 +35,11 @@ def test_dem_trajectory_equals_serial(comm, case):
     # particles really crossed slab faces and periodic boundaries
     moved = comm.allreduce(par.traffic.particles["migrate"])
     assert comm.size == 1 or moved > 50
+    if case.endswith("list"):
+        nl = par.sim.nlist
+        builds = comm.allgather(nl.builds)
+        collective_assert(comm, len(set(builds)) == 1 and nl.builds < nl.passes,
+                          f"Verlet list builds per rank {builds} in {nl.passes} passes")
 
 
 def test_ids_conserved_when_a_slab_empties(comm):

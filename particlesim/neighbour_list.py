@@ -65,6 +65,7 @@ class VerletList:
         self.nbr = self.cnt = self.ref = None
         self.n = -1  # particles at the last build (-1: never built)
         self.names = ()  # the state arrays the pass reads, as named at the last build
+        self._restored = None  # (n, host ref positions) from a checkpoint, until the first update
         self.builds = 0
         self.passes = 0
         self.regrows = 0
@@ -104,6 +105,23 @@ class VerletList:
     def invalidate(self):
         """Make the next :meth:`update` build (after a change of particles or of their slots)."""
         self.n = -1
+        self._restored = None
+
+    # -- checkpoints ------------------------------------------------------------------------
+    def reference(self, grid):
+        """``(n, ref)`` for a checkpoint: the count and the positions ((3, n), host, state order)
+        of the last build, or None if the list is stale on ``grid`` (the next step builds anew
+        then, in the run and in a run resumed from the file alike)."""
+        if self.n < 0 or self.ref is None or self._stamp != (id(grid), grid.builds):
+            return None
+        return self.n, self.be.to_host(self.ref)[:, :self.n].copy()
+
+    def restore(self, n, ref):
+        """After a resume: the next :meth:`update` first rebuilds the list from the positions of
+        the build the checkpointed run was using (same grid order, same candidates, so the sums
+        run in the same order and the resumed run is bitwise the uninterrupted one)."""
+        self.invalidate()
+        self._restored = (int(n), np.asarray(ref))
 
     def valid(self, n, pos, grid):
         """Is the list still valid for the first ``n`` particles at ``pos`` ((3, cap), state
@@ -134,6 +152,11 @@ class VerletList:
         list build; a reuse only gathers the arrays in the build's order.
         """
         pos = arrays[next(iter(arrays))]
+        if self._restored is not None:
+            rn, ref = self._restored
+            self._restored = None
+            if rn == n:
+                self._build(grid, n, arrays, pos, timer, ref=ref)
         if reuse is None:
             reuse = self.valid(n, pos, grid)
         if reuse and n == self.n and self._stamp == (id(grid), grid.builds):
@@ -143,12 +166,22 @@ class VerletList:
         self.passes += 1
         return self._lists, self._order, data
 
-    def _build(self, grid, n, arrays, pos, timer):
+    def _build(self, grid, n, arrays, pos, timer, ref=None):
+        """Build from the current positions, or (``ref``, host (3, n)) from a checkpoint's."""
         be = self.be
         if grid.cutoff < (self.cutoff + self.skin) * (1 - 1e-9):
             raise ValueError(f"Verlet list: the grid's cutoff {grid.cutoff:g} is below cutoff + skin = "
                              f"{self.cutoff + self.skin:g}")
-        table, order, data = grid.build(n, arrays, timer)
+        first = next(iter(arrays))
+        if ref is not None:
+            host = np.zeros(pos.shape, pos.dtype)
+            host[:, :n] = ref
+            self.ref = be.asarray(host, pos.dtype)
+            arrays_at_build = dict(arrays)
+            arrays_at_build[first] = self.ref
+        else:
+            arrays_at_build = arrays
+        table, order, data = grid.build(n, arrays_at_build, timer)
         self.names = tuple(arrays)
         if self.grid is not grid:
             gp = be.to_host(grid.gp).astype(np.float64)
@@ -168,14 +201,18 @@ class VerletList:
                 self.capacity = int(np.ceil(need * self.multiplier))
             else:
                 raise RuntimeError("Verlet list: the table did not settle after 8 regrowths")
-            if self.ref is None or self.ref.shape[1] < pos.shape[1]:
-                self.ref = be.empty(pos.shape, pos.dtype)
-            ks.launch("k_list_ref", n, pos, self.ref)
+            if ref is None:
+                if self.ref is None or self.ref.shape[1] < pos.shape[1]:
+                    self.ref = be.empty(pos.shape, pos.dtype)
+                ks.launch("k_list_ref", n, pos, self.ref)
             self._lists = (self.nbr, self.cnt)
         self.n = n
         self._stamp = (id(grid), grid.builds)
         self.builds += 1
         self._order = order
+        if ref is not None:
+            # the sorted copies hold the build's positions: the pass reads the current ones
+            data = grid.gather(n, arrays, timer)
         return data
 
     def stats(self):

@@ -389,11 +389,18 @@ class Simulation:
         if self.grid is None:
             return 0.0
         st = self.state
-        ks = self.be.kernel_set(self.precision, {**self.grid.ks.bindings, "pair_init": "dem_energy_init",
-                                                 "pair_term": "dem_energy_term"})
-        grid, order, data = self.grid.build(st.n, self._grid_arrays())
+        energy = {"pair_init": "dem_energy_init", "pair_term": "dem_energy_term"}
+        if self.nlist is not None:
+            # through the Verlet list (built only if stale): the check leaves the list as the
+            # force pass would, so a checkpoint's list stays the run's list
+            grid, order, data = self.nlist.update(self.grid, st.n, self._grid_arrays())
+            b, gp = {**self.model_bindings, **self.nlist.pass_bindings(self.grid), **energy}, self.nlist.gp
+        else:
+            grid, order, data = self.grid.build(st.n, self._grid_arrays())
+            b, gp = {**self.grid.ks.bindings, **energy}, self.grid.gp
+        ks = self.be.kernel_set(self.precision, b)
         out = self.be.zeros(max(st.n, 1), self.dtype)
-        ks.launch("k_pair_scalar", st.n, self.grid.gp, self.grid.gi, grid, order, data, self.mp, out)
+        ks.launch("k_pair_scalar", st.n, gp, self.grid.gi, grid, order, data, self.mp, out)
         return float(np.sum(self.be.to_host(out)[:st.n], dtype=np.float64))
 
     def total_energy(self):
@@ -429,21 +436,33 @@ class Simulation:
 
     # -- checkpoints (particlesim.checkpoint) -----------------------------------------------------
     def checkpoint_extra(self):
-        """Model state beyond the particle arrays, as a dict of NumPy arrays (override in models)."""
-        return {}
+        """Model state beyond the particle arrays, as a dict of NumPy arrays (override in models,
+        adding to this one's)."""
+        extra = {}
+        if self.nlist is not None and getattr(self, "mpi", None) is None and self.grid is not None:
+            # serial runs: the positions of the Verlet list's last build, so a resumed run
+            # rebuilds the very same list (under MPI the driver rebuilds after a checkpoint)
+            ref = self.nlist.reference(self.grid)
+            if ref is not None:
+                extra["verlet_list_n"] = np.array([ref[0]], np.int64)
+                extra["verlet_list_ref"] = ref[1].astype(np.float64)
+        return extra
 
     def restore_extra(self, extra):
         """Inverse of :meth:`checkpoint_extra`."""
+        mpi = getattr(self, "mpi", None)
+        if self.nlist is not None and "verlet_list_ref" in extra and (mpi is None or mpi.size == 1):
+            self.nlist.restore(int(np.asarray(extra["verlet_list_n"])[0]),
+                               np.asarray(extra["verlet_list_ref"]).astype(self.dtype))
 
     def save_checkpoint(self, path):
         from . import checkpoint
         checkpoint.save(self, path)
-        self._after_checkpoint()
 
     def _after_checkpoint(self):
-        # a resumed run builds its Verlet list at its first step; so does the run that wrote
-        # the file: both then sum the same pairs in the same order (bitwise resume)
-        if getattr(self, "nlist", None) is not None:
+        # under MPI: a resumed run builds its Verlet list at its first step, and so does the run
+        # that wrote the file (both then sum the same pairs in the same order)
+        if self.nlist is not None:
             self.nlist.invalidate()
 
     @classmethod

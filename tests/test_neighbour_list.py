@@ -490,3 +490,45 @@ def test_dem_contacts_through_the_list_equal_the_grid_loop(build):
     assert 1 <= listed.nlist.builds < 100
     listed.compute_forces()   # the state the last step ended on: the spheres are in contact
     assert np.count_nonzero(np.abs(listed.state["force"][:, :listed.state.n]).sum(axis=0)) > 400
+
+
+@pytest.mark.parametrize("model", ["boids", "dem"])
+def test_resume_is_bitwise_with_a_verlet_list(tmp_path, model):
+    """A run resumed from a checkpoint equals, bit for bit, both the run that wrote it and a run
+    that wrote none: the checkpoint holds the positions of the list's last build, and the resumed
+    run rebuilds that same list (same grid order, same sums) before its first step."""
+    from particlesim.scene import load_scene
+    from particlesim.simulation import Simulation, make_simulation
+    if model == "boids":
+        ov = ["particles.count=300", "scene.precision='float64'", "box.lo=[-8.0, -8.0, -4.0]",
+              "box.hi=[8.0, 8.0, 4.0]", "boids.spheres=[[0.0, 0.0, 0.0, 2.0]]"]
+        sc, k, m = load_scene("flock", ov), 23, 37
+    else:
+        sc, k, m = load_scene("cube", ["particles.count=512", "scene.precision='float64'",
+                                       "collisions.skin=0.004"]), 61, 90
+    # checkpoint two steps after a build, while the list still has a long life ahead: a resumed
+    # run that built a new list there would sum in another order
+    plain = make_simulation(sc)
+    built = []
+    for step in range(1, k + m + 1):
+        b = plain.nlist.builds
+        plain.step(1)
+        if plain.nlist.builds > b:
+            built.append(step)
+    k = next(s for s in built if s >= 10) + 2
+    assert all(not (k < s <= k + 3) for s in built)
+    plain = make_simulation(sc)
+    plain.step(k + m)
+    writer = make_simulation(sc)
+    writer.step(k)
+    ck = tmp_path / "run.ckpt.h5"
+    writer.save_checkpoint(str(ck))
+    writer.step(m)
+    resumed = Simulation.from_checkpoint(str(ck))
+    assert resumed.nlist is not None
+    resumed.step(m)
+    want = plain.host_state(("pos", "vel"))
+    for other in (writer, resumed):
+        got = other.host_state(("pos", "vel"))
+        assert np.array_equal(got["pos"], want["pos"]) and np.array_equal(got["vel"], want["vel"])
+    assert 1 <= plain.nlist.builds < k + m

@@ -113,4 +113,4 @@ def dem_energy_term(acc, k, j, rx, ry, rz, r2, data, mp):
 @kernel
 def k_pair_scalar(i, gp, gi, grid, order, data, mp, out):
     """out[owner(i)] = sum of a scalar pair_term over entry i's neighbours."""
-    out[grid_owner(order, i)] = neighbour_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+    out[grid_owner(order, i)] = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821

@@ -625,9 +625,10 @@ class ReevesSimulation(Simulation):
         return True  # emitters inject particles and energy
 
     def checkpoint_extra(self):
-        return {"reeves_next_id": np.array([self.next_id], np.int64)}
+        return {**super().checkpoint_extra(), "reeves_next_id": np.array([self.next_id], np.int64)}
 
     def restore_extra(self, extra):
+        super().restore_extra(extra)
         if "reeves_next_id" in extra:
             self.next_id = int(np.asarray(extra["reeves_next_id"])[0])
 

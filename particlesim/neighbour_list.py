@@ -24,6 +24,21 @@ validity test is reduced over the ranks.
 import numpy as np
 
 from .grid import grid_bindings
+from .scene import SceneError
+
+
+def scene_list(backend, precision, source, section, cutoff, skin, box):
+    """The Verlet list a scene asks for with ``[section] skin`` (None for skin 0), after checking
+    that the list's reach ``cutoff + skin`` fits the box: at most half of every periodic length."""
+    if not skin > 0:
+        return None
+    periodic = np.array([b == "periodic" for b in box["boundary"]])
+    ext = np.asarray(box["hi"], float) - np.asarray(box["lo"], float)
+    if np.any(periodic & (ext < 2 * (cutoff + skin))):
+        raise SceneError(source, section, "skin", f"{skin:g}: the interaction cutoff plus the skin "
+                                                  f"({cutoff + skin:g}) must be at most half of every "
+                                                  f"periodic box length ({ext.min():g})")
+    return VerletList(backend, precision, cutoff, skin)
 
 LAYOUTS = ("rows", "cols")
 
@@ -132,16 +147,10 @@ class VerletList:
         if n == 0:
             return True
         be = self.be
-        self._build_set(grid).launch("k_list_moved", n, pos, self.ref, grid.gp, grid.gi, self._half2,
-                                     self._zero(self._flag))
+        ks = self._build_set(grid)
+        ks.launch("k_clear_counts", 1, self._flag)
+        ks.launch("k_list_moved", n, pos, self.ref, grid.gp, grid.gi, self._half2, self._flag)
         return int(be.to_host(self._flag)[0]) == 0
-
-    def _zero(self, a):
-        if self.be.name == "cpu":
-            a[:] = 0
-        else:
-            a.copy_to_device(np.zeros(a.shape, a.dtype))
-        return a
 
     def update(self, grid, n, arrays, timer=None, reuse=None):
         """The list view ``(lists, order, data)`` of the first ``n`` particles on ``grid``.
@@ -192,8 +201,9 @@ class VerletList:
         with (timer.phase("list") if timer is not None else _null()):
             for _ in range(8):
                 self._alloc(n, self.capacity)
+                ks.launch("k_clear_counts", 1, self._need)
                 ks.launch("k_list_build", n, grid.gp, grid.gi, table, (data[0], self.nbr), grid.gp,
-                          self.cnt, self._zero(self._need))
+                          self.cnt, self._need)
                 need = int(be.to_host(self._need)[0])
                 if need <= self.capacity:
                     break

@@ -14,8 +14,8 @@ from . import contact, rng
 from .backend import get_backend
 from .grid import UniformGrid
 from .kernels.integrate import OPEN, PERIODIC, REFLECT
-from .neighbour_list import VerletList
-from .scene import Scene, SceneError, load_scene
+from .neighbour_list import scene_list
+from .scene import Scene, load_scene
 from .state import ParticleState
 from .timing import PhaseTimer
 from .accuracy import time_step
@@ -179,13 +179,9 @@ class Simulation:
                                        eta + 2 * zeta * math.sqrt(m_eff * k)], self.dtype)
             periodic = [b == "periodic" for b in box["boundary"]]
             skin = float(c["skin"])
-            ext = np.asarray(box["hi"], float) - np.asarray(box["lo"], float)
-            if skin > 0 and np.any(np.array(periodic) & (ext < 2 * (2 * self._radius + skin))):
-                raise SceneError(scene.source, "collisions", "skin",
-                                 f"{skin:g}: the contact distance plus the skin ({2 * self._radius + skin:g}) "
-                                 f"must be at most half of every periodic box length ({ext.min():g})")
             # the grid's cells take the list's reach; the list pass tests the contact cutoff
-            self.nlist = VerletList(self.be, self.precision, 2 * self._radius, skin) if skin > 0 else None
+            self.nlist = scene_list(self.be, self.precision, scene.source, "collisions", 2 * self._radius, skin,
+                                    box)
             self.grid = UniformGrid(self.be, self.kernel_set, box["lo"], box["hi"], 2 * self._radius + skin,
                                     periodic, c["grid"], c["hash"], self.dtype, n, c["max_per_cell"])
             self._choose_substeps()
@@ -203,6 +199,22 @@ class Simulation:
         b = dict(self.model_bindings)
         b.update(grid_bindings)
         return self.be.kernel_set(self.precision, b)
+
+    def _pair_view(self, arrays, extra=None, reuse=None, own_cutoff=False, timer=None):
+        """What a pair pass over the live particles needs: ``(ks, gp, table, order, data)``.
+
+        With a Verlet list: the list (built only when stale, or as ``reuse`` says; see
+        :meth:`VerletList.update`) and its parameters; otherwise a fresh grid build. ``ks`` is
+        this scene's kernel set with the view's bindings and ``extra`` (another pair term, such
+        as an energy); ``own_cutoff`` as in :meth:`VerletList.pass_bindings`."""
+        n = self.state.n
+        if self.nlist is not None:
+            table, order, data = self.nlist.update(self.grid, n, arrays, timer, reuse)
+            b, gp = self.nlist.pass_bindings(self.grid, own_cutoff), self.nlist.gp
+        else:
+            table, order, data = self.grid.build(n, arrays, timer)
+            b, gp = self.grid.ks.bindings, self.grid.gp  # after the build: it may fall back to sorting
+        return self.kernel_set({**b, **(extra or {})}), gp, table, order, data
 
     # -- diagnostics ---------------------------------------------------------------------------
     @property
@@ -290,13 +302,7 @@ class Simulation:
         if not self.collisions:
             return
         st = self.state
-        arrays = self._grid_arrays(vel)
-        if self.nlist is not None:
-            table, order, data = self.nlist.update(self.grid, st.n, arrays, self.timer, reuse)
-            ks, gp = self.kernel_set(self.nlist.pass_bindings(self.grid)), self.nlist.gp
-        else:
-            table, order, data = self.grid.build(st.n, arrays, self.timer)
-            ks, gp = self.grid.ks, self.grid.gp
+        ks, gp, table, order, data = self._pair_view(self._grid_arrays(vel), reuse=reuse, timer=self.timer)
         with self.timer.phase("collide"):
             ks.launch("k_pair_force", st.n, gp, self.grid.gi, table, order, data, self.mp, st["force"])
 
@@ -389,16 +395,10 @@ class Simulation:
         if self.grid is None:
             return 0.0
         st = self.state
-        energy = {"pair_init": "dem_energy_init", "pair_term": "dem_energy_term"}
-        if self.nlist is not None:
-            # through the Verlet list (built only if stale): the check leaves the list as the
-            # force pass would, so a checkpoint's list stays the run's list
-            grid, order, data = self.nlist.update(self.grid, st.n, self._grid_arrays())
-            b, gp = {**self.model_bindings, **self.nlist.pass_bindings(self.grid), **energy}, self.nlist.gp
-        else:
-            grid, order, data = self.grid.build(st.n, self._grid_arrays())
-            b, gp = {**self.grid.ks.bindings, **energy}, self.grid.gp
-        ks = self.be.kernel_set(self.precision, b)
+        # through the Verlet list if there is one (built only if stale): the check leaves the
+        # list as the force pass would, so a checkpoint's list stays the run's list
+        ks, gp, grid, order, data = self._pair_view(self._grid_arrays(),
+                                                    {"pair_init": "dem_energy_init", "pair_term": "dem_energy_term"})
         out = self.be.zeros(max(st.n, 1), self.dtype)
         ks.launch("k_pair_scalar", st.n, gp, self.grid.gi, grid, order, data, self.mp, out)
         return float(np.sum(self.be.to_host(out)[:st.n], dtype=np.float64))

@@ -38,10 +38,10 @@ import math
 import numpy as np
 
 from .. import rng
-from ..grid import UniformGrid, grid_bindings
+from ..grid import UniformGrid
 from ..kernels import boids as kb
 from ..kernels.integrate import OPEN, PERIODIC, REFLECT
-from ..neighbour_list import VerletList
+from ..neighbour_list import scene_list
 from ..scene import SceneError
 from ..simulation import Simulation, initial_particles, register_model
 from ..state import ParticleState, register_attribute
@@ -162,13 +162,8 @@ class BoidsSimulation(Simulation):
         if skin > 0 and self.rules == "vicsek":
             raise SceneError(src, "boids", "skin", "the Vicsek rules take no Verlet list (skin = 0)")
         self.skin = float(skin)
-        ext = np.asarray(box["hi"], float) - np.asarray(box["lo"], float)
-        if skin > 0 and np.any(np.array(periodic) & (ext < 2 * (self.cutoff + skin))):
-            raise SceneError(src, "boids", "skin", f"{skin:g}: the neighbour radius plus the skin "
-                                                   f"({self.cutoff + skin:g}) must be at most half of every "
-                                                   f"periodic box length ({ext.min():g})")
         # the grid's cells take the list's reach; the list pass tests the true cutoff
-        self.nlist = VerletList(self.be, self.precision, self.cutoff, skin) if skin > 0 else None
+        self.nlist = scene_list(self.be, self.precision, src, "boids", self.cutoff, skin, box)
         self.grid = UniformGrid(self.be, self.kernel_set, box["lo"], box["hi"], self.cutoff + skin, periodic,
                                 b["grid"], b["hash"], self.dtype, n, b["max_per_cell"], b["x_split"])
         self._set_parameters()
@@ -328,13 +323,8 @@ class BoidsSimulation(Simulation):
         if self.rules == "vicsek":
             return self._vicsek_pass()
         st = self.state
-        arrays = self._grid_arrays(vel)
-        if self.nlist is not None:
-            table, order, data = self.nlist.update(self.grid, st.n, arrays, self.timer, reuse)
-            ks, gp = self.kernel_set(self.nlist.pass_bindings(self.grid, own_cutoff=True)), self.nlist.gp
-        else:
-            table, order, data = self.grid.build(st.n, arrays, self.timer)
-            ks, gp = self.grid.ks, self.grid.gp
+        ks, gp, table, order, data = self._pair_view(self._grid_arrays(vel), reuse=reuse, own_cutoff=True,
+                                                     timer=self.timer)
         with self.timer.phase("collide"):
             ks.launch("k_boids_steer", st.n, gp, self.grid.gi, table, order, data,
                       self.mp, self.bp, self.bi, self.spheres, self.planes, self.path,
@@ -367,11 +357,6 @@ class BoidsSimulation(Simulation):
                                 self.mp, self.bp, self.bi, st["id"], self.step_count, self._newvel)
 
     # -- observables ---------------------------------------------------------------------------
-    def _nn_kernel_set(self):
-        b = grid_bindings(self.grid.build_kind, self.grid.hash_kind)
-        b.update(pair_init="boids_nn_init", pair_term="boids_nn_term")
-        return self.be.kernel_set(self.precision, b)
-
     def neighbour_stats(self):
         """Per-boid host arrays (nearest-neighbour distance, inf if none within the cutoff;
         number of neighbours closer than ``min_distance``)."""
@@ -383,16 +368,10 @@ class BoidsSimulation(Simulation):
 
     def _nearest(self):
         st = self.state
-        if self.nlist is not None:
-            # through the Verlet list (built only if it went stale): an output frame does not
-            # cost the next step a build
-            table, order, data = self.nlist.update(self.grid, st.n, self._grid_arrays())
-            b = self.nlist.pass_bindings(self.grid)
-            b.update(pair_init="boids_nn_init", pair_term="boids_nn_term")
-            ks, gp = self.be.kernel_set(self.precision, b), self.nlist.gp
-        else:
-            table, order, data = self.grid.build(st.n, self._grid_arrays())
-            ks, gp = self._nn_kernel_set(), self.grid.gp
+        # through the Verlet list if there is one (built only if stale): an output frame does
+        # not cost the next step a build
+        ks, gp, table, order, data = self._pair_view(self._grid_arrays(),
+                                                     {"pair_init": "boids_nn_init", "pair_term": "boids_nn_term"})
         ks.launch("k_boids_nn", st.n, gp, self.grid.gi, table, order, data, self.nn_mp, st["boid_nn2"],
                   st["boid_close"])
 

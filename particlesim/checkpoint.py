@@ -1,6 +1,7 @@
 """Checkpoints: the full state of a run in one HDF5 file, written atomically.
 
-Contents: every particle attribute of the live particles (exact bits), the step, the time,
+Contents: every persistent particle attribute of the live particles (exact bits; not the
+scratch or within-step ones, see :func:`particlesim.state.register_attribute`), the step, the time,
 the scene text and overrides it was built from, the backend-independent run options
 (precision, substeps), the grid's adaptive state (slots per cell, build after a fallback)
 and whatever a model adds (:meth:`Simulation.checkpoint_extra`). Random numbers are
@@ -61,7 +62,8 @@ def grid_state(sim):
 def save(sim, path):
     """Write ``sim``'s state to ``path`` atomically (a temporary file, then a rename)."""
     st = sim.state
-    write(sim, path, st.to_host(), st.n, grid_state(sim), sim.checkpoint_extra())
+    # the persistent attributes: scratch and within-step values are not part of the run's state
+    write(sim, path, st.to_host(st.persistent_names), st.n, grid_state(sim), sim.checkpoint_extra())
 
 
 def write(sim, path, arrays, n, grid, extra, more=None):
@@ -169,7 +171,7 @@ def apply_grid_state(sim, grid):
 
 def load(path, backend="cpu", **kw):
     """Rebuild the Simulation a checkpoint holds, on ``backend``."""
-    from .simulation import make_simulation
+    from .engine import make_simulation
 
     c = read(path)
     path = c["path"]
@@ -177,11 +179,12 @@ def load(path, backend="cpu", **kw):
     sim = make_simulation(scene_of(c), backend=backend, precision=c["precision"],
                           substeps="auto" if auto else c["substeps"], **kw)
     arrays = c["state"]
-    missing = set(sim.state.names) - set(arrays)
+    names = sim.state.persistent_names
+    missing = set(names) - set(arrays)
     if missing:
         raise CheckpointError(f"{path}: state lacks attributes {sorted(missing)}")
     apply_grid_state(sim, c["grid"])
-    sim.state.set(c["n"], **{k: arrays[k] for k in sim.state.names})
+    sim.state.set(c["n"], **{k: arrays[k] for k in names})
     sim.step_count = c["step"]
     sim.time = c["time"]
     sim.restore_extra(c["extra"])

@@ -9,28 +9,9 @@ import sys
 import time
 import warnings
 
+from .timing import Progress
+
 EXIT_BAD_INPUT = 2
-
-
-class Progress:
-    """A one-line progress bar on stderr (only when stderr is a terminal)."""
-
-    def __init__(self, total, enabled=None):
-        self.total = total
-        self.enabled = sys.stderr.isatty() if enabled is None else enabled
-        self.t0 = time.perf_counter()
-
-    def __call__(self, done, total):
-        if not self.enabled:
-            return
-        frac = done / max(total, 1)
-        bar = "#" * int(30 * frac)
-        el = time.perf_counter() - self.t0
-        eta = el / frac - el if frac > 0 else 0
-        sys.stderr.write(f"\r[{bar:<30}] {done}/{total} steps  {el:.1f} s  eta {eta:.1f} s")
-        if done >= total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
 
 
 def _fail(msg):
@@ -109,10 +90,9 @@ def cmd_run(a):
             from .mpi.checkpoint import open_resume_writer
             writer = open_resume_writer(sim, out)  # rank 0 appends, as below
         elif a.resume:
-            from .io import TrajectoryWriter
+            from .io import open_trajectory
             # frames after the checkpoint (written before a crash) are dropped, then re-made
-            writer = TrajectoryWriter(out, n_capacity=sim.state.n, append=True,
-                                      truncate_after_step=sim.step_count, dtype=sim.dtype)
+            writer = open_trajectory(sim, out, sim.state.n, resume=True)
         else:
             writer = sim.open_writer(out, overwrite=a.overwrite)
     ke0 = sim.kinetic_energy()

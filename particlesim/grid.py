@@ -189,6 +189,13 @@ class UniformGrid:
                 data.append(dst)
         return tuple(data)
 
+    def regather(self, n, arrays, timer=None):
+        """The last build's view ``(grid, order, data)`` with ``data`` gathered from the current
+        values of ``arrays`` (no hash, no sort): a later pass of the same step over the same
+        particles in the same slots, such as the force pass after a density pass."""
+        table, order = self._table
+        return table, order, self.gather(n, arrays, timer)
+
     def _phase(self, timer, name):
         return timer.phase(name) if timer is not None else _NullPhase
 
@@ -208,6 +215,7 @@ class UniformGrid:
                 data.append(dst)
         self.sorted_keys = skeys
         self._view = ("sort", perm)
+        self._table = ((start,), perm)
         return (start,), perm, tuple(data)
 
     def _build_atomic(self, n, pos, arrays, timer):
@@ -223,6 +231,7 @@ class UniformGrid:
                 with self._phase(timer, "sort"):
                     ks.launch("k_sort_slots", self.n_hash, self.counts, self.slots, self.max_per_cell)
                 self._view = ("atomic", None)
+                self._table = ((self.counts, self.slots, self.max_per_cell), self.vals)
                 return (self.counts, self.slots, self.max_per_cell), self.vals, tuple(arrays.values())
             # a cell held more than max_per_cell particles: nothing was dropped yet (the
             # build is redone); regrow, unless the table would dwarf the particle data

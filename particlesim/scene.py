@@ -1,8 +1,10 @@
 """Scenes: TOML files, validated against a schema, with errors that name file, section and key.
 
-A scene file has the sections below; a section that is absent takes its defaults, except
-``[collisions]``: a scene without it has no contact model at all (the compiled step then
-holds no grid and no collision kernel). See ``docs/user-guide.md`` for every key.
+A scene file has the core sections below (``[scene]``, ``[box]``, ``[output]``, ``[mpi]``,
+``[render]``) and the sections of the model ``[scene] model`` names, which the model class
+declares (:attr:`particlesim.engine.Engine.sections`); a section that is absent takes its
+defaults (a model may read absence as "off": DEM without ``[collisions]`` has no contacts).
+See ``docs/user-guide.md`` for every key.
 """
 import difflib
 import json
@@ -163,7 +165,7 @@ def string_list(v):
     return list(v)
 
 
-#: section -> key -> (checker, default); default None means "not set"
+#: the core sections, of every scene: section -> key -> (checker, default); default None means "not set"
 SCHEMA = {
     "scene": {
         "name": (string, "unnamed"),
@@ -189,267 +191,11 @@ SCHEMA = {
         "boundary": (boundary, "reflect"),
         "wall_restitution": (unit_interval, 1.0),
     },
-    "particles": {
-        "count": (integer(1), None),
-        "radius": (positive, None),
-        "density": (positive, None),
-        "mass": (positive, None),
-        "init": (choice(*INITS), "lattice"),
-        "positions": (vec3_list, None),
-        "velocities": (vec3_list, None),
-        "velocity": (vec3, [0.0, 0.0, 0.0]),
-        "spacing": (positive, None),
-        "jitter": (nonneg, None),
-        "region_lo": (vec3, None),
-        "region_hi": (vec3, None),
-    },
-    "collisions": {
-        "stiffness": (positive, None),
-        "restitution": (restitution, None),
-        "damping": (nonneg, None),
-        "shear": (nonneg, 0.0),
-        "attraction": (nonneg, 0.0),
-        "grid": (choice("sort", "atomic"), "sort"),
-        "hash": (choice("linear", "morton"), "linear"),
-        "max_per_cell": (integer(1), 8),
-        # Verlet list skin (length units); 0: the 27-cell loop at every force pass
-        "skin": (nonneg, 0.0),
-    },
-    # [boids]: the Reynolds / Vicsek model (scene.model = "boids"); see particlesim/models/boids.py
-    "boids": {
-        "rules": (choice("reynolds", "vicsek"), "reynolds"),
-        "dims": (integer(2), 3),
-        "separation_radius": (positive, 1.0),
-        "separation_weight": (nonneg, 1.0),
-        "alignment_radius": (positive, 2.0),
-        "alignment_weight": (nonneg, 1.0),
-        "cohesion_radius": (positive, 3.0),
-        "cohesion_weight": (nonneg, 1.0),
-        "fov": (positive, 270.0),
-        "max_speed": (positive, 2.0),
-        "min_speed": (nonneg, 0.5),
-        "max_force": (positive, 4.0),
-        "initial_speed": (nonneg, None),
-        "headings": (choice("random", "given"), "random"),
-        "min_distance": (positive, None),
-        "obstacle_weight": (nonneg, 1.0),
-        "lookahead": (nonneg, 1.0),
-        "spheres": (vec4_list, None),
-        "planes": (vec4_list, None),
-        "goal": (vec3, None),
-        "path": (vec3_list, None),
-        "path_radius": (positive, 1.0),
-        "goal_weight": (nonneg, 1.0),
-        "bank_gravity": (positive, 9.81),
-        "bank_smoothing": (unit_interval, 0.5),
-        "world_up": (vec3, [0.0, 0.0, 1.0]),
-        "v0": (positive, 0.03),
-        "eta": (nonneg, 0.1),
-        "vicsek_radius": (positive, 1.0),
-        "grid": (choice("sort", "atomic"), "sort"),
-        "hash": (choice("linear", "morton"), "linear"),
-        "max_per_cell": (integer(1), 16),
-        # Verlet list skin (length units); 0: the 27-cell loop at every step; not set: 0.2 x the
-        # neighbour radius for Reynolds, 0 for Vicsek (see particlesim/neighbour_list.py)
-        "skin": (nonneg, None),
-        # grid cells per (cutoff + skin) along x: thin x cells make each row's run end within
-        # reach of the boid (2.5 cutoffs of candidates per row instead of 3)
-        "x_split": (integer(1), 2),
-    },
     "output": {
         "path": (string, None),
         "every": (integer(1), 100),
     },
 }
-
-# -- Reeves particle systems (particlesim/models/reeves.py; docs/reeves.md) -----------------
-
-def reeves_direction(v):
-    """A direction: a list of 3 numbers (normalised) or "normal" (the shape's normal)."""
-    if v == "normal":
-        return "normal"
-    d = vec3(v)
-    ln = float(np.linalg.norm(d))
-    if ln == 0:
-        raise ValueError("must not be the zero vector")
-    return d / ln
-
-
-def unit_vec3(v):
-    d = vec3(v)
-    ln = float(np.linalg.norm(d))
-    if ln == 0:
-        raise ValueError("must not be the zero vector")
-    return d / ln
-
-
-def color_spread(v):
-    """A number (the same spread for r, g, b) or a list of 3."""
-    if isinstance(v, list):
-        d = vec3(v)
-        if np.any(d < 0):
-            raise ValueError(f"must be >= 0, got {d.tolist()}")
-        return d
-    return np.full(3, nonneg(v))
-
-
-def angle_deg(v):
-    v = _num(v)
-    if not 0 <= v <= 180:
-        raise ValueError(f"must be in [0, 180] degrees, got {v:g}")
-    return v
-
-
-def ramp(width):
-    """A ramp over normalised age: a list of [age, value...] rows (``width`` numbers each),
-    ages in [0, 1] and non-decreasing, at most 8 rows."""
-    def check(v):
-        if not isinstance(v, list) or not 1 <= len(v) <= 8:
-            raise ValueError(f"expected a list of 1 to 8 [age{', value' * (width - 1)}] rows, got {v!r}")
-        out = np.empty((len(v), width))
-        for i, row in enumerate(v):
-            if not isinstance(row, list) or len(row) != width:
-                raise ValueError(f"entry {i}: expected {width} numbers, got {row!r}")
-            try:
-                out[i] = [_num(x) for x in row]
-            except ValueError as e:
-                raise ValueError(f"entry {i}: {e}") from None
-        if np.any(out[:, 0] < 0) or np.any(out[:, 0] > 1) or np.any(np.diff(out[:, 0]) < 0):
-            raise ValueError("ages (first column) must be in [0, 1] and non-decreasing")
-        return out
-    check.__name__ = f"ramp{width}"
-    return check
-
-
-def number_table(v):
-    """An inline table name -> number (user-defined attributes)."""
-    if not isinstance(v, dict):
-        raise ValueError(f"expected a table of name = number, got {v!r}")
-    out = {}
-    for k, x in v.items():
-        try:
-            out[k] = _num(x)
-        except ValueError as e:
-            raise ValueError(f"{k}: {e}") from None
-    return out
-
-
-def table_list(v):
-    """A list of tables (keyframes); entries are checked by the model."""
-    if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
-        raise ValueError("expected an array of tables ([[emitters.keyframes]] or [{time = ...}, ...])")
-    return [dict(x) for x in v]
-
-
-_DISTS = ("uniform", "normal")
-_REEVES_EMITTER = {
-    "name": (string, None),
-    "shape": (choice("point", "sphere", "box", "disc", "cone", "line"), "point"),
-    "center": (vec3, [0.0, 0.0, 0.0]),
-    "normal": (unit_vec3, [0.0, 1.0, 0.0]),
-    "radius": (nonneg, 1.0),
-    "height": (nonneg, 1.0),
-    "extent": (vec3, [1.0, 1.0, 1.0]),
-    "end": (vec3, None),
-    "surface": (boolean, False),
-    "rate_mean": (nonneg, 0.0),
-    "rate_variance": (nonneg, 0.0),
-    "per_area": (boolean, False),
-    "start": (nonneg, 0.0),
-    "stop": (nonneg, None),
-    "direction": (reeves_direction, [0.0, 1.0, 0.0]),
-    "cone_angle": (angle_deg, 0.0),
-    "speed_mean": (nonneg, 1.0),
-    "speed_spread": (nonneg, 0.0),
-    "speed_dist": (choice(*_DISTS), "uniform"),
-    "speed_min": (nonneg, 0.0),
-    "speed_max": (nonneg, None),
-    "lifetime_mean": (positive, 1.0),
-    "lifetime_spread": (nonneg, 0.0),
-    "lifetime_dist": (choice(*_DISTS), "uniform"),
-    "lifetime_min": (nonneg, 0.0),
-    "lifetime_max": (positive, None),
-    "color_mean": (vec3, [1.0, 1.0, 1.0]),
-    "color_spread": (color_spread, 0.0),
-    "color_dist": (choice(*_DISTS), "uniform"),
-    "color_min": (unit_interval, 0.0),
-    "color_max": (unit_interval, 1.0),
-    "alpha_mean": (unit_interval, 1.0),
-    "alpha_spread": (nonneg, 0.0),
-    "alpha_dist": (choice(*_DISTS), "uniform"),
-    "alpha_min": (unit_interval, 0.0),
-    "alpha_max": (unit_interval, 1.0),
-    "size_mean": (nonneg, 0.01),
-    "size_spread": (nonneg, 0.0),
-    "size_dist": (choice(*_DISTS), "uniform"),
-    "size_min": (nonneg, 0.0),
-    "size_max": (nonneg, None),
-    "particle_shape": (choice("point", "blob", "streak"), "blob"),
-    "velocity": (vec3, [0.0, 0.0, 0.0]),
-    "inherit_velocity": (number, 1.0),
-    "inherit_color": (boolean, False),
-    "inherit_alpha": (boolean, False),
-    "inherit_size": (boolean, False),
-    "inherit_user": (boolean, False),
-    "color_rate": (vec3, None),
-    "alpha_rate": (number, None),
-    "size_rate": (number, None),
-    "color_ramp": (ramp(4), None),
-    "alpha_ramp": (ramp(2), None),
-    "size_ramp": (ramp(2), None),
-    "distance_center": (vec3, None),
-    "distance_radius": (positive, None),
-    "color_near": (vec3, None),
-    "color_far": (vec3, [0.0, 0.0, 0.0]),
-    "user_mean": (number_table, None),
-    "user_spread": (number_table, None),
-    "user_rate": (number_table, None),
-    "keyframes": (table_list, None),
-}
-
-#: array-of-tables sections (``[[name]]``): name -> key -> (checker, default); each entry is
-#: validated like a plain section and errors name the entry as ``[name #index]``
-ARRAY_SCHEMA = {
-    "emitters": _REEVES_EMITTER,
-    "forces": {
-        "type": (choice("gravity", "drag", "wind", "attractor", "repeller", "vortex"), None),
-        "acceleration": (vec3, None),
-        "velocity": (vec3, [0.0, 0.0, 0.0]),
-        "coefficient": (nonneg, None),
-        "center": (vec3, [0.0, 0.0, 0.0]),
-        "axis": (unit_vec3, [0.0, 1.0, 0.0]),
-        "strength": (number, None),
-        "softening": (nonneg, 0.1),
-        "core": (nonneg, 0.1),
-    },
-    "division": {
-        "parent": (string, None),
-        "children": (string, None),
-        "event": (choice("death", "age", "alpha", "brightness"), "death"),
-        "threshold": (number, None),
-        "count_mean": (nonneg, 10.0),
-        "count_variance": (nonneg, 0.0),
-    },
-}
-# plain sections of the Reeves model (every scene gets their defaults; only model "reeves" reads them)
-SCHEMA["death"] = {
-    "lifetime": (boolean, True),
-    "region_lo": (vec3, None),
-    "region_hi": (vec3, None),
-    "ground": (choice("none", "die", "bounce"), "none"),
-    "ground_point": (vec3, [0.0, 0.0, 0.0]),
-    "ground_normal": (unit_vec3, [0.0, 1.0, 0.0]),
-    "restitution": (unit_interval, 0.5),
-    "friction": (unit_interval, 0.0),
-    "alpha_below": (number, None),
-    "brightness_below": (number, None),
-}
-SCHEMA["attributes"] = {
-    "use": (string_list, ["color", "alpha", "size", "shape"]),
-    "user": (string_list, []),
-    "capacity": (integer(1), 4096),
-}
-
 
 def _above_one(v):
     v = _num(v)
@@ -518,10 +264,6 @@ def _validate_entry(source, where, keys, given):
         else:
             vals[key] = check(default) if default is not None else None
     return vals
-
-
-#: bytes per particle the largest scene layout needs, for the memory check
-_BYTES_PER_PARTICLE_MAX = 8 * (3 * 3 + 2) + 8 + 8 * 4 * 3
 
 
 @dataclass
@@ -649,8 +391,22 @@ def to_toml(raw):
     return "\n".join(lines)
 
 
+def _model_of(raw, source):
+    """The model class ``[scene] model`` names (its sections are validated with the core ones)."""
+    from .model_registry import get_model, model_names
+    scene = raw.get("scene", {})
+    name = scene.get("model", SCHEMA["scene"]["model"][1]) if isinstance(scene, dict) else "dem"
+    try:
+        name = string(name)
+        choice(*model_names())(name)
+    except ValueError as e:
+        raise SceneError(source, "scene", "model", str(e)) from None
+    return get_model(name)
+
+
 def validate(raw, source="<scene>", text=""):
-    """Check a parsed TOML dict against :data:`SCHEMA`; returns a :class:`Scene`.
+    """Check a parsed TOML dict against the core :data:`SCHEMA` and the sections of the model
+    that ``[scene] model`` names; returns a :class:`Scene`.
 
     ``text``: the TOML the dict was parsed from; a dict built in Python (no ``text``) is
     written out as TOML (:func:`to_toml`), so every Scene can be rebuilt from its text."""
@@ -659,88 +415,38 @@ def validate(raw, source="<scene>", text=""):
             text = to_toml(raw)
         except TypeError:
             text = ""  # a value TOML cannot hold: validation below names it
+    model = _model_of(raw, source)
+    plain = {**SCHEMA, **model.sections}
+    arrays = dict(model.array_sections)
     sections = {}
     for sec in raw:
-        if sec in ARRAY_SCHEMA:
+        if sec in arrays:
             if not isinstance(raw[sec], list) or not all(isinstance(x, dict) for x in raw[sec]):
                 raise SceneError(source, sec, None, f"must be an array of tables ([[{sec}]])")
             continue
-        if sec not in SCHEMA:
-            near = difflib.get_close_matches(sec, list(SCHEMA) + list(ARRAY_SCHEMA), n=1)
+        if sec not in plain:
+            near = difflib.get_close_matches(sec, list(plain) + list(arrays), n=1)
             hint = f" (did you mean [{near[0]}]?)" if near else ""
-            raise SceneError(source, sec, None, f"unknown section{hint}")
+            raise SceneError(source, sec, None, f"unknown section for model {model.model_name!r}{hint}")
         if not isinstance(raw[sec], dict):
             raise SceneError(source, sec, None, "must be a table")
-    for sec, keys in SCHEMA.items():
+    for sec, keys in plain.items():
         sections[sec] = _validate_entry(source, sec, keys, raw.get(sec, {}))
-    for sec, keys in ARRAY_SCHEMA.items():
+    for sec, keys in arrays.items():
         sections[sec] = [_validate_entry(source, f"{sec} #{k}", keys, entry)
                          for k, entry in enumerate(raw.get(sec, []))]
     scene = Scene(source, sections, text, has_collisions="collisions" in raw,
-                  given={s: set(raw.get(s, {})) for s in SCHEMA})
-    _cross_checks(scene)
+                  given={s: set(raw.get(s, {})) for s in plain})
+    box = scene["box"]
+    if np.any(box["hi"] <= box["lo"]):
+        raise SceneError(source, "box", "hi", f"must exceed lo on every axis (lo={box['lo'].tolist()}, "
+                                              f"hi={box['hi'].tolist()})")
+    model.check_scene(scene)  # the model's own cross-checks (raise SceneError)
     return scene
 
 
-def _cross_checks(sc):
-    src = sc.source
-    from . import models  # noqa: F401  (registers the model names)
-    from .simulation import MODELS
-    if sc["scene"]["model"] not in MODELS:
-        try:
-            choice(*sorted(MODELS))(sc["scene"]["model"])
-        except ValueError as e:
-            raise SceneError(src, "scene", "model", str(e)) from None
-    model = MODELS[sc["scene"]["model"]]
-    if hasattr(model, "check_scene"):
-        model.check_scene(sc)  # the model's own cross-checks (raise SceneError)
-    if not getattr(model, "uses_particles_section", True):
-        return  # e.g. Reeves particle systems: particles come from emitters, not [particles]
-    box, p, c = sc["box"], sc["particles"], sc["collisions"]
-    if np.any(box["hi"] <= box["lo"]):
-        raise SceneError(src, "box", "hi", f"must exceed lo on every axis (lo={box['lo'].tolist()}, "
-                                           f"hi={box['hi'].tolist()})")
-    if p["radius"] is None:
-        raise SceneError(src, "particles", "radius", "is required")
-    if p["mass"] is not None and p["density"] is not None:
-        raise SceneError(src, "particles", "mass", "give mass or density, not both")
-    if p["init"] == "explicit":
-        if p["positions"] is None:
-            raise SceneError(src, "particles", "positions", "is required when init = 'explicit'")
-        n = len(p["positions"])
-        if p["count"] is not None and p["count"] != n:
-            raise SceneError(src, "particles", "count", f"is {p['count']} but {n} positions are given")
-        p["count"] = n
-        if p["velocities"] is not None and len(p["velocities"]) != n:
-            raise SceneError(src, "particles", "velocities",
-                             f"has {len(p['velocities'])} entries for {n} positions")
-        inside = (p["positions"] >= box["lo"]) & (p["positions"] <= box["hi"])
-        periodic = np.array([b == "periodic" for b in box["boundary"]])
-        bad = np.nonzero(~np.all(inside | periodic, axis=1))[0]
-        if len(bad) and not all(b == "open" for b in box["boundary"]):
-            raise SceneError(src, "particles", "positions",
-                             f"entry {bad[0]} {p['positions'][bad[0]].tolist()} lies outside the box")
-    elif p["count"] is None:
-        raise SceneError(src, "particles", "count", "is required")
-    elif p["positions"] is not None:
-        raise SceneError(src, "particles", "positions", "only used with init = 'explicit'")
-    avail = _available_memory()
-    need = p["count"] * _BYTES_PER_PARTICLE_MAX
-    if avail and need > avail:
-        raise SceneError(src, "particles", "count", f"{p['count']} particles need about "
-                                                    f"{need / 2**30:.1f} GiB, more than the "
-                                                    f"{avail / 2**30:.1f} GiB available")
-    if sc.has_collisions:
-        if c["stiffness"] is None:
-            raise SceneError(src, "collisions", "stiffness", "is required")
-        if c["restitution"] is not None and c["damping"] is not None:
-            raise SceneError(src, "collisions", "restitution", "give restitution or damping, not both")
-    ext = box["hi"] - box["lo"]
-    if p["radius"] * 2 > ext.min():
-        raise SceneError(src, "particles", "radius", f"{p['radius']:g} does not fit the box")
-
-
-def _available_memory():
+def available_memory():
+    """Bytes of memory available now (None where /proc/meminfo cannot be read)."""
     try:
         with open("/proc/meminfo") as f:
             for line in f:

@@ -1,31 +1,56 @@
 """Particle state: structure of arrays with a capacity and a live count.
 
-Each attribute is one array on the backend: vectors are ``(3, capacity)`` (one
-contiguous row per component, so a warp or a SIMD lane reads consecutive particles),
-scalars ``(capacity,)``. Particles ``0 .. n-1`` are live; births append, deaths compact,
-migration removes and appends - all as array operations, never Python lists.
-A scene allocates only the attributes its models use.
+Each attribute is one array on the backend: vectors are ``(k, capacity)`` (one contiguous
+row per component, so a warp or a SIMD lane reads consecutive particles; k = 3 for
+positions and velocities, any k >= 2 for a registered attribute), scalars ``(capacity,)``.
+Particles ``0 .. n-1`` are live; births append, deaths compact, migration removes and
+appends - all as array operations, never Python lists. A scene allocates only the
+attributes its models use.
+
+Every attribute has a *role* that says where it goes besides this state:
+
+``"persistent"``
+    part of the particle: checkpointed, migrated between MPI ranks, sent with ghosts.
+``"ghost"``
+    migrated and sent with ghosts, but not checkpointed: a quantity recomputed within each
+    step that a neighbour's force evaluation still reads (the predicted velocity).
+``"scratch"``
+    capacity-sized work space of one model: never migrated, sent or checkpointed, and not
+    moved by :meth:`ParticleState.permute` / :meth:`ParticleState.compact` (its contents are
+    undefined after either; growth keeps the live part).
 """
 import numpy as np
 
-#: name -> (components, 'real' or a numpy integer dtype), with units in the docs
+ROLES = ("persistent", "ghost", "scratch")
+
+#: name -> (components, 'real' or a numpy integer dtype, role), with units in the comments
 ATTRIBUTES = {
-    "pos": (3, "real"),       # position, length
-    "vel": (3, "real"),       # velocity, length/time
-    "vel_pred": (3, "real"),  # velocity predicted at the force evaluation (velocity Verlet)
-    "force": (3, "real"),     # force, mass*length/time^2
-    "radius": (1, "real"),    # length
-    "inv_mass": (1, "real"),  # 1/mass
-    "id": (1, np.int64),      # unique, never reused
+    "pos": (3, "real", "persistent"),       # position, length
+    "vel": (3, "real", "persistent"),       # velocity, length/time
+    "vel_pred": (3, "real", "persistent"),  # velocity predicted at the force evaluation (velocity Verlet;
+    # checkpointed with the rest, so a checkpoint holds every attribute the state shows)
+    "force": (3, "real", "persistent"),     # force, mass*length/time^2
+    "radius": (1, "real", "persistent"),    # length
+    "inv_mass": (1, "real", "persistent"),  # 1/mass
+    "id": (1, np.int64, "persistent"),      # unique, never reused
 }
 
 
-def register_attribute(name, components, kind="real"):
-    """Declare a per-particle attribute a model can allocate (``kind``: 'real' or a NumPy int dtype)."""
+def register_attribute(name, components, kind="real", role="persistent"):
+    """Declare a per-particle attribute a model can allocate.
+
+    ``components``: 1 for a scalar ``(capacity,)`` array, k > 1 for a ``(k, capacity)`` one;
+    ``kind``: 'real' (the run's float type) or a NumPy integer dtype; ``role``: one of
+    :data:`ROLES` (see the module docstring). Registering the same name again with the same
+    declaration is a no-op (models register at import and may be imported twice); with a
+    different one it is an error.
+    """
+    if role not in ROLES:
+        raise ValueError(f"attribute {name!r}: role must be one of {ROLES}, not {role!r}")
     prev = ATTRIBUTES.get(name)
-    if prev is not None and prev != (components, kind):
+    if prev is not None and prev != (components, kind, role):
         raise ValueError(f"attribute {name!r} already registered as {prev}")
-    ATTRIBUTES[name] = (components, kind)
+    ATTRIBUTES[name] = (components, kind, role)
 
 
 class ParticleState:
@@ -54,12 +79,34 @@ class ParticleState:
         self.grow(capacity)
 
     def _shape_dtype(self, name, capacity):
-        comps, kind = ATTRIBUTES[name]
+        comps, kind, _ = ATTRIBUTES[name]
         dt = self.dtype if kind == "real" else np.dtype(kind)
         return ((comps, capacity) if comps > 1 else (capacity,)), dt
 
+    # -- roles ---------------------------------------------------------------------------
+    def role(self, name):
+        """The role of attribute ``name``: 'persistent', 'ghost' or 'scratch'."""
+        return ATTRIBUTES[name][2]
+
+    @property
+    def persistent_names(self):
+        """The attributes a checkpoint holds (tuple, in :attr:`names` order)."""
+        return tuple(a for a in self.names if ATTRIBUTES[a][2] == "persistent")
+
+    @property
+    def travelling_names(self):
+        """The attributes migration and the ghost exchange carry: persistent and ghost (tuple,
+        in :attr:`names` order, which fixes the message layout)."""
+        return tuple(a for a in self.names if ATTRIBUTES[a][2] != "scratch")
+
+    @property
+    def scratch_names(self):
+        """The scratch attributes (tuple, in :attr:`names` order)."""
+        return tuple(a for a in self.names if ATTRIBUTES[a][2] == "scratch")
+
     def grow(self, capacity):
-        """Make room for ``capacity`` particles, keeping the live ones (device-to-device copy)."""
+        """Make room for ``capacity`` particles, keeping the live ones (device-to-device copy,
+        every attribute, scratch included)."""
         capacity = int(capacity)
         if capacity <= self.capacity:
             return
@@ -97,17 +144,58 @@ class ParticleState:
         return self._ks
 
     def _put(self, src, dst, offset, m):
-        """dst[..., offset:offset+m] = src[..., :m] on the device."""
-        self._kernels().launch("k_put_vec" if src.ndim == 2 else "k_put_scalar", m, src, dst, offset)
+        """dst[..., offset:offset+m] = src[..., :m] on the device, for any row count."""
+        if src.ndim == 1:
+            k = "k_put_scalar"
+        else:
+            # the unrolled 3-row kernel for the common vectors, the row loop for any other k
+            k = "k_put_vec" if src.shape[0] == 3 else "k_put_rows"
+        self._kernels().launch(k, m, src, dst, offset)
+
+    @staticmethod
+    def _gather_kernel(a):
+        if a.ndim == 1:
+            return "k_gather_scalar"
+        return "k_gather_vec" if a.shape[0] == 3 else "k_gather_rows"
+
+    def permute(self, index, m):
+        """Reorder and select the particles: afterwards slot k holds what slot ``index[k]`` held,
+        for k < m, and the live count is ``m``.
+
+        ``index``: backend int64 array, or a host NumPy integer array, of at least ``m``
+        entries, each in ``[0, n)`` (repeats are allowed: a copy of a particle). Every
+        attribute but the scratch ones is gathered into a spare array kept from the previous
+        permutation (births, deaths and migration happen every step), so afterwards hold no
+        references to the state's old arrays - read them from the state again. Scratch
+        attributes are not moved: their contents are undefined afterwards.
+        """
+        m = int(m)
+        be = self.be
+        if isinstance(index, np.ndarray):
+            # a host index: the CPU kernels read it in place, a device needs a copy
+            index = np.ascontiguousarray(index, np.int64) if be.name == "cpu" else be.asarray(index, np.int64)
+        ks = self._kernels()
+        for name in self.names:
+            if ATTRIBUTES[name][2] == "scratch":
+                continue
+            a = self.arrays[name]
+            dst = self._spare.get(name)
+            if dst is None or dst.shape != a.shape or dst.dtype != a.dtype:
+                dst = be.empty(a.shape, a.dtype)
+            if m:
+                ks.launch(self._gather_kernel(a), m, index, a, dst)
+            self._spare[name] = a
+            self.arrays[name] = dst
+        self.n = m
 
     def compact(self, flags):
         """Keep the live particles whose ``flags[k] != 0``, in order (stable); returns the new count.
 
         ``flags``: backend int array of at least ``n`` entries. Deaths, migration (flag the
         particles that stay) and anything else that removes particles go through here.
-        The gathers write into spare arrays kept from the previous compaction (births and
-        deaths happen every step in emitter scenes): after a compaction, hold no
-        references to the state's old arrays - read them from the state again.
+        The particles move with :meth:`permute` (so scratch attributes are undefined
+        afterwards, and no references to the state's old arrays may be held). Nothing moves
+        when every particle is kept.
         """
         n = self.n
         if n == 0:
@@ -124,20 +212,13 @@ class ParticleState:
         if self._src is None or self._src.shape[0] < self.capacity:
             self._src = self.be.empty(self.capacity, np.int64)
         ks.launch("k_tile_compact_index", nt, flags, n, tile, offsets, self._src)
-        for name in self.names:
-            a = self.arrays[name]
-            dst = self._spare.get(name)
-            if dst is None or dst.shape != a.shape or dst.dtype != a.dtype:
-                dst = self.be.empty(a.shape, a.dtype)
-            ks.launch("k_gather_vec" if a.ndim == 2 else "k_gather_scalar", kept, self._src, a, dst)
-            self._spare[name] = a
-            self.arrays[name] = dst
-        self.n = kept
+        self.permute(self._src, kept)
         return kept
 
     def append(self, **host_arrays):
-        """Append particles given as host arrays (``pos=(m, 3)``, ``id=(m,)`` ...); grows capacity
-        by doubling. Attributes not given are zero for the new particles."""
+        """Append particles given as host arrays (``pos=(m, 3)``, ``id=(m,)``, a k-component
+        attribute ``(m, k)``); grows capacity by doubling. Attributes not given are zero for
+        the new particles."""
         m = len(next(iter(host_arrays.values())))
         if m == 0:
             return self.n
@@ -156,7 +237,7 @@ class ParticleState:
         return self.n
 
     def to_host(self, names=None):
-        """dict name -> NumPy copy of the live particles; vectors as ``(n, 3)``."""
+        """dict name -> NumPy copy of the live particles; vectors as ``(n, k)``."""
         out = {}
         for name in names or self.names:
             a = self.be.to_host(self.arrays[name])

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from devices import simulated
-from particlesim import Simulation, TimeStepWarning, contact, load_scene
+from particlesim import TimeStepWarning, contact, load_scene
+from particlesim.models.dem import DEMModel as Simulation
 from particlesim.scene import validate
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from particlesim import rng
-from particlesim.kernels import emitters as E
+from particlesim.models.reeves import emitters as E
 from particlesim.models.reeves import ReevesSimulation, emission_count
 from particlesim.scene import SceneError, scene_from_text
 from particlesim.simulation import make_simulation

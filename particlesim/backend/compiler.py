@@ -48,8 +48,9 @@ class KernelSet:
     """
 
     def __init__(self, target, real, bindings=None):
-        # importing the kernels package fills the registry
-        from .. import kernels  # noqa: F401
+        # importing the kernels package and the model packages (each with its kernels beside
+        # it) fills the registry
+        from .. import kernels, models  # noqa: F401
 
         self.target = target
         self.real = real

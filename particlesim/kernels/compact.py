@@ -2,8 +2,13 @@
 
 Per tile: count the kept ones; an exclusive scan of the counts gives each tile's first
 output slot; each tile then writes the source index of every kept particle. The state
-moves its attributes with the grid's gather kernels (``k_gather_vec`` / ``k_gather_scalar``),
-so deaths, migration and division all reuse one path. Deterministic: no atomics.
+moves its attributes with the gather kernels (``k_gather_vec`` for 3-row vectors,
+:func:`k_gather_rows` for any other row count, ``k_gather_scalar``), so deaths, migration and
+division all reuse one path (:meth:`particlesim.state.ParticleState.permute`). Deterministic:
+no atomics.
+
+:func:`k_tile_sum` / :func:`k_tile_offsets` with ``k_scan_exclusive`` are the same tiled scan
+over integer counts (births per parent, particles per message): see :mod:`particlesim.scan`.
 """
 from ..backend.registry import kernel
 
@@ -52,3 +57,43 @@ def k_put_vec(i, src, dst, offset):
 @kernel
 def k_put_scalar(i, src, dst, offset):
     dst[offset + i] = src[i]
+
+
+@kernel
+def k_put_rows(i, src, dst, offset):
+    """dst[:, offset + i] = src[:, i] for a ``(k, capacity)`` attribute of any row count k
+    (``k_put_vec`` is the unrolled k = 3 case)."""
+    for c in range(src.shape[0]):
+        dst[c, offset + i] = src[c, i]
+
+
+@kernel
+def k_gather_rows(i, order, src, dst):
+    """dst[:, i] = src[:, order[i]] for a ``(k, capacity)`` attribute of any row count k
+    (``k_gather_vec`` is the unrolled k = 3 case)."""
+    j = order[i]
+    for c in range(src.shape[0]):
+        dst[c, i] = src[c, j]
+
+
+@kernel
+def k_tile_sum(i, cnt, n, tile, sums):
+    """sums[i] = sum of the integer counts cnt[k] over tile i of [0, n) (tile = ``tile`` elements)."""
+    s = 0
+    b = i * tile
+    e = min(b + tile, n)
+    for k in range(b, e):
+        s += cnt[k]
+    sums[i] = s
+
+
+@kernel
+def k_tile_offsets(i, cnt, n, tile, sums, off):
+    """off[k] = exclusive prefix sum of cnt at k, for k in tile i of [0, n); ``sums`` holds the
+    exclusively scanned tile sums (``k_tile_sum`` then ``k_scan_exclusive``)."""
+    s = sums[i]
+    b = i * tile
+    e = min(b + tile, n)
+    for k in range(b, e):
+        off[k] = s
+        s += cnt[k]

@@ -19,6 +19,18 @@ def k_tile_kinetic(i, vel, inv_mass, n, tile, out):
 
 
 @kernel
+def k_tile_kinetic_unit(i, vel, n, tile, out):
+    """out[i] = sum over tile i of |v|^2 / 2: the kinetic energy per unit mass (length^2/time^2),
+    for models without ``inv_mass`` (the same arithmetic as ``k_reeves_tile_ke``)."""
+    s = real(0.0)  # noqa: F821
+    b = i * tile
+    e = min(b + tile, n)
+    for k in range(b, e):
+        s += real(0.5) * (vel[0, k] * vel[0, k] + vel[1, k] * vel[1, k] + vel[2, k] * vel[2, k])  # noqa: F821
+    out[i] = s
+
+
+@kernel
 def k_tile_momentum(i, vel, inv_mass, n, tile, out):
     """out[:, i] = sum over tile i of m v."""
     sx = real(0.0)  # noqa: F821

@@ -74,18 +74,3 @@ def k_mpi_flag_range(i, cells, lo, hi, flags):
     """flags[i] = 1 where lo <= cells[i] < hi."""
     c = cells[i]
     flags[i] = 1 if (c >= lo and c < hi) else 0
-
-
-@kernel
-def k_mpi_gather_rows(i, order, src, dst):
-    """dst[:, i] = src[:, order[i]] for a (k, cap) attribute of any k."""
-    j = order[i]
-    for c in range(src.shape[0]):
-        dst[c, i] = src[c, j]
-
-
-@kernel
-def k_mpi_put_rows(i, src, dst, offset):
-    """dst[:, offset + i] = src[:, i] for a (k, cap) attribute of any k."""
-    for c in range(src.shape[0]):
-        dst[c, offset + i] = src[c, i]

@@ -56,7 +56,7 @@ def save(par, path):
     sim = par.sim
     st = sim.state
     par.n_owned = st.n               # between steps the state holds the owned particles only
-    names = st.names
+    names = st.persistent_names     # scratch and within-step values are not part of the run's state
     local = st.to_host(names)
     counts = np.zeros(size, np.int64)
     comm.Allgather([np.array([st.n], np.int64), MPI.INT64_T], [counts, MPI.INT64_T])
@@ -163,10 +163,10 @@ def load(path, backend="cpu", comm=None, **kw):
 def _check_root(par, c):
     """Rank 0: the file's particles fit this run (every attribute, consistent sizes)."""
     path, st, n = c["path"], par.sim.state, c["n"]
-    missing = set(st.names) - set(c["state"])
+    missing = set(st.persistent_names) - set(c["state"])
     if missing:
         return f"{path}: state lacks attributes {sorted(missing)}"
-    for name in st.names:
+    for name in st.persistent_names:
         a = c["state"][name]
         want = (n, _per(name)) if _per(name) > 1 else (n,)
         if a.shape != want:
@@ -206,16 +206,16 @@ def restore(par, c, meta):
         counts[:] = np.asarray(m["counts"], np.int64)
         if rank == 0:
             rows = np.asarray(c["mpi"]["rows"], np.int64)
-            arrays = {k: c["state"][k][rows] for k in st.names}
+            arrays = {k: c["state"][k][rows] for k in st.persistent_names}
     else:
         dec.set_bounds(uniform_bounds(dec.g, size))
         par.balance_count = 0
     par._update_lattice()
     if not same and rank == 0:
-        arrays, counts[:] = _by_owner(par, {k: c["state"][k] for k in st.names})
+        arrays, counts[:] = _by_owner(par, {k: c["state"][k] for k in st.persistent_names})
     comm.Bcast([counts, MPI.INT64_T], root=0)
     local = {}
-    for name in st.names:
+    for name in st.persistent_names:
         per, dt = _per(name), _dtype(st, name)
         recv = np.empty((int(counts[rank]),) + ((per,) if per > 1 else ()), dt)
         if rank == 0:
@@ -275,6 +275,5 @@ def open_resume_writer(par, path):
     total = par.n
     if par.rank != 0:
         return _NullWriter()
-    from ..io import TrajectoryWriter
-    return TrajectoryWriter(path, n_capacity=max(total, 1), append=True, truncate_after_step=par.sim.step_count,
-                            dtype=par.sim.dtype)
+    from ..io import open_trajectory
+    return open_trajectory(par.sim, path, total, resume=True)

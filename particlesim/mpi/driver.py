@@ -1,20 +1,23 @@
-"""The MPI-aware run: :class:`MPISimulation` composes a model's Simulation with slabs, halo and migration.
+"""The MPI run: :class:`MPISimulation` is the MPI step context of a model and the run's facade.
 
-Every rank builds the model's Simulation from the scene (the same initial particles, the
-same first forces as the serial run), keeps the particles of its slab, and swaps the
-model's grid for one of the same lattice sized for its slab's particles plus ghosts. The
-model itself is untouched: :class:`MPISimulation` wraps its ``compute_forces`` so that
-before each force pass the rank
+Every rank builds the model from the scene (the same initial particles, the same first
+forces as the serial run), keeps the particles of its slab, and swaps the model's grid for
+one of the same lattice sized for its slab's particles plus ghosts. The model is then
+given this object as its step context (``sim.ctx``, :mod:`particlesim.context`): the same
+interface as the serial context, so the model's own code runs unchanged. In its
+``pair_pass`` block the rank
 
 1. shifts its slab boundaries when the load is uneven (every ``[mpi] balance_every`` steps),
-2. migrates particles that left its slab to their owners (every attribute, id order kept),
+2. migrates particles that left its slab to their owners (every travelling attribute, id
+   order kept),
 3. receives ghosts: the owned particles are ``0 .. n_owned-1``, the ghosts follow,
 
-then runs the model's own pass over owned + ghosts, and drops the ghosts again, so the
+then the model runs its passes over owned + ghosts (``refresh(names)`` re-sends the ghosts'
+values between passes), and the ghosts are dropped again at the end of the block, so the
 integrator (and anything else the model launches over ``state.n``) runs over owned
-particles only. Models with a second pass call :meth:`refresh_ghosts` between passes.
-Reductions (kinetic energy, NaN checks, counts) are collective; frames are gathered to
-rank 0 with ``Gatherv``, sorted by id, and written by the serial
+particles only. ``migrate()`` is steps 1-2 for a model without a neighbour pass.
+Reductions in the model's checks go through ``allreduce``; frames are gathered to rank 0
+with ``Gatherv``, sorted by id, and written by the serial
 :class:`~particlesim.io.TrajectoryWriter` (observables are computed by the model on the
 gathered state, so they are the serial run's own).
 
@@ -23,11 +26,13 @@ Threads: unless ``NUMBA_NUM_THREADS`` is set or ``[mpi] threads`` is given, each
 """
 import os
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
+from ..context import combine
+from ..engine import Engine, make_simulation
 from ..scene import Scene, load_scene
-from ..simulation import Simulation, SimulationError, make_simulation
 from ..state import ParticleState
 from .decomposition import SlabDecomposition, balance_shift, choose_axis, imbalance, slab_counts
 from .halo import Halo, Traffic
@@ -74,22 +79,9 @@ class _NullWriter:
         pass
 
 
-#: models whose step runs its neighbour pass (or, for Reeves, its once-per-step exchange point)
-#: in ``compute_forces`` and keeps its per-particle data in state attributes
-MPI_MODELS = ("dem", "boids", "reeves")
-
-
-def check_model_support(scene, size):
-    """Refuse (clearly) a model that cannot run across ranks; never a silently wrong run."""
-    model = scene["scene"]["model"]
-    if size == 1 or model in MPI_MODELS:
-        return
-    raise NotImplementedError(f"model {model!r} does not run under MPI with {size} ranks: its step is not "
-                              "routed through compute_forces; see docs/mpi.md (Models). Run it with one rank.")
-
-
 class MPISimulation:
-    """Run a scene across the ranks of ``comm`` with the serial answer.
+    """Run a scene across the ranks of ``comm`` with the serial answer: the model's MPI step
+    context (the interface of :class:`particlesim.context.SerialContext`) and the run's facade.
 
     Parameters
     ----------
@@ -106,7 +98,6 @@ class MPISimulation:
         self.comm = comm if comm is not None else MPI.COMM_WORLD
         self.rank, self.size = self.comm.rank, self.comm.size
         self.scene = scene
-        check_model_support(scene, self.size)
         self.settings = mpi_settings(scene)
         self.threads = set_threads(self.comm, self.settings["threads"])
         self.sim = sim = make_simulation(scene, backend=backend, precision=precision, profile=profile, **kw)
@@ -142,22 +133,12 @@ class MPISimulation:
         self.migrator = Migrator(self.comm, self.dec, st, self.traffic)
         self.halo = Halo(self.comm, self.dec, st, self.traffic)
         self._update_lattice()
-        # the model's pass, and the hooks around it
-        self._model_forces = sim.compute_forces
-        self._model_check = sim.check_finite
         self.n_owned = st.n
         self.n_ghost = 0
         self._plan_n = None  # (owned, ghosts) of the last exchange: what a kept Verlet list indexes
         self._next_balance = None  # step of the next balance check (set from the first step's count)
-        sim.mpi = self
+        sim.ctx = self  # the model's step now runs against this rank's context
         if self.size > 1:
-            sim.compute_forces = self.compute_forces
-            sim.check_finite = self.check_finite
-            sim.refresh_ghosts = self.refresh_ghosts
-            # the model's other periodic checks see global reductions
-            for name in ("check_energy", "check_displacement"):
-                if hasattr(sim, name):
-                    setattr(sim, name, self._collective_call(getattr(sim, name)))
             # keep this rank's particles (they are in id order) and balance the initial load
             self.migrator._scratch(max(st.n, 1))  # a model may start empty (Reeves)
             self.migrator.classify(0, st.n)
@@ -227,14 +208,6 @@ class MPISimulation:
         return np.array(self.comm.allgather(self.n_owned), np.int64)
 
     # -- the hooks around the model's pass -------------------------------------------------------------
-    def _names_of(self, args, kw):
-        """Array arguments of the model's pass that are state arrays -> their attribute names (the
-        exchange replaces the state's arrays, so they are looked up again afterwards)."""
-        arrays = {id(a): name for name, a in self.sim.state.arrays.items()}
-        pa = [arrays.get(id(a)) for a in args]
-        pk = {k: arrays.get(id(v)) for k, v in kw.items()}
-        return pa, pk
-
     def _list_reusable(self):
         """Can every rank keep its Verlet list (and so its owned order and its ghosts) this step?
         Collective. A change of count or of the ghosts, or a move beyond skin/2 anywhere: no."""
@@ -244,33 +217,52 @@ class MPISimulation:
                  and sim.nlist.valid(st.n, st["pos"], sim.grid))
         return bool(self.comm.allreduce(bool(local), op=MPI.LAND))
 
-    def compute_forces(self, *args, **kw):
-        """The model's force pass with migration and the ghost exchange before it (the hook).
+    # -- the step context (particlesim.context) ---------------------------------------------------
+    parallel = True
+
+    @contextmanager
+    def pair_pass(self, reads=(), reuse=None):
+        """The block of a step's neighbour passes: migration and the ghost exchange first.
 
         A model with a Verlet list (``sim.nlist``) keeps its particles' slots while the list is
-        valid on every rank: no migration, the same ghosts, whose positions and velocities are
-        re-sent (``Halo.refresh``) instead of exchanged anew."""
+        valid on every rank: no migration, the same ghosts, whose list arrays and ``reads``
+        (attribute names) are re-sent (``Halo.refresh``) instead of exchanged anew. Yields the
+        ``reuse`` to give the list. Inside, ``state.n`` counts owned particles and ghosts."""
         sim, st = self.sim, self.sim.state
+        if self.size == 1:
+            yield reuse
+            return
         if getattr(sim, "nlist", None) is not None and self.dec.layers:
             if self._list_reusable():
                 t = time.perf_counter()
                 st.n = self.n_owned + self.n_ghost
-                # what the pass reads: the list's arrays, and any state array passed in their
-                # place (DEM's predicted velocities)
-                pa, pk = self._names_of(args, kw)
-                names = tuple(dict.fromkeys(list(sim.nlist.names) + [x for x in pa + list(pk.values()) if x]))
+                names = tuple(dict.fromkeys(list(sim.nlist.names) + list(reads)))
                 try:
                     self.halo.refresh(names)
                     self.exchange_s += time.perf_counter() - t
-                    sim_forces = self._model_forces
-                    sim_forces(*args, reuse=True, **kw)
+                    yield True
                 finally:
                     st.n = self.n_owned
                     self._n_after = st.n
                 return
-            kw = dict(kw, reuse=False)
-        pa, pk = self._names_of(args, kw)
+            reuse = False
         t = time.perf_counter()
+        self._migrate()
+        n = st.n
+        if self.dec.layers:
+            self.n_ghost = self.halo.exchange(self.migrator.cells, n)
+        self.exchange_s += time.perf_counter() - t
+        try:
+            yield reuse
+        finally:
+            st.n = self.n_owned
+            self._n_after = st.n
+        self._plan_n = (self.n_owned, self.n_ghost)
+
+    def _migrate(self):
+        """Put the owned particles back in id order after births or deaths, balance when due,
+        and send the particles that left the slab to their owners (cells classified after)."""
+        sim, st = self.sim, self.sim.state
         if st.n != self._n_after:
             # births or deaths since the last pass: put the owned particles back in id order
             self._sort_by_id()
@@ -290,17 +282,28 @@ class MPISimulation:
         if moved:
             self.migrator._scratch(n)
             self.migrator.classify(0, n)
-        if self.dec.layers:
-            self.n_ghost = self.halo.exchange(self.migrator.cells, n)
+
+    def migrate(self):
+        """For a step with no neighbour pass: the particles that left the slab move to their
+        owners (the first half of :meth:`pair_pass`)."""
+        if self.size == 1:
+            return
+        t = time.perf_counter()
+        self._migrate()
         self.exchange_s += time.perf_counter() - t
-        args = tuple(st[n] if n is not None else a for n, a in zip(pa, args))
-        kw = {k: (st[pk[k]] if pk[k] is not None else v) for k, v in kw.items()}
-        try:
-            self._model_forces(*args, **kw)
-        finally:
-            st.n = self.n_owned
-            self._n_after = st.n
-        self._plan_n = (self.n_owned, self.n_ghost)
+        self._n_after = self.sim.state.n
+
+    def refresh(self, names):
+        """Re-send attributes ``names`` of the current ghosts (inside :meth:`pair_pass`)."""
+        if self.size > 1 and self.dec.layers:
+            self.halo.refresh(tuple(names))
+
+    def allreduce(self, value, op="sum"):
+        return combine(self.comm, value, op) if self.size > 1 else value
+
+    def share(self, m):
+        """(k0, k1): the part of ``m`` new particles this rank creates."""
+        return m * self.rank // self.size, m * (self.rank + 1) // self.size
 
     def _sort_by_id(self):
         st = self.sim.state
@@ -308,63 +311,6 @@ class MPISimulation:
         ids = self.sim.be.to_host(st["id"])[:n]
         if n > 1 and np.any(ids[1:] < ids[:-1]):
             self.migrator._gather(np.argsort(ids, kind="stable").astype(np.int64), n)
-
-    #: model reductions that the checks must see summed (or maxed) over all ranks
-    _REDUCTIONS = {"kinetic_energy": "sum", "potential_energy_gravity": "sum", "max_speed": "max",
-                   "momentum": "sum"}
-
-    def _collective_call(self, fn):
-        """``fn`` run with the model's reductions made global (every rank calls it at the same step)."""
-        from mpi4py import MPI
-        sim = self.sim
-
-        def wrapped(*a, **kw):
-            saved = {}
-            for name, op in self._REDUCTIONS.items():
-                orig = getattr(sim, name, None)
-                if orig is None:
-                    continue
-                saved[name] = sim.__dict__.get(name)
-
-                def glob(*x, _orig=orig, _op=op, **y):
-                    v = _orig(*x, **y)
-                    if isinstance(v, np.ndarray):
-                        return np.sum(self.comm.allgather(v), axis=0)
-                    return self.comm.allreduce(v, op=MPI.SUM if _op == "sum" else MPI.MAX)
-                setattr(sim, name, glob)
-            try:
-                return fn(*a, **kw)
-            finally:
-                for name, old in saved.items():
-                    if old is None:
-                        del sim.__dict__[name]
-                    else:
-                        setattr(sim, name, old)
-        return wrapped
-
-    def refresh_ghosts(self, names):
-        """Re-send attributes ``names`` of the current ghosts (during the model's force pass)."""
-        if self.size > 1 and self.dec.layers:
-            self.halo.refresh(tuple(names))
-
-    def check_finite(self):
-        """Collective NaN/Inf check: every rank raises the same SimulationError (lowest bad id)."""
-        from mpi4py import MPI
-        sim = self.sim
-        bad = np.iinfo(np.int64).max
-        msg = None
-        try:
-            self._model_check()
-        except SimulationError as e:
-            msg = str(e)
-            try:
-                bad = int(msg.rsplit("particle id", 1)[1])
-            except (IndexError, ValueError):
-                bad = -1
-        worst = self.comm.allreduce(bad, op=MPI.MIN)
-        if worst != np.iinfo(np.int64).max:
-            raise SimulationError(f"non-finite position or velocity at step {sim.step_count} "
-                                  f"(t = {sim.time:g}), particle id {worst}")
 
     # -- the Simulation interface ------------------------------------------------------------------
     def __getattr__(self, name):
@@ -397,7 +343,7 @@ class MPISimulation:
         from mpi4py import MPI
         st = self.sim.state
         self.n_owned = st.n
-        names = tuple(names or st.names)
+        names = tuple(names or st.travelling_names)
         local = st.to_host(names)
         counts = np.array(self.comm.gather(self.n_owned, root=root) or [], np.int64)
         out = {}
@@ -477,11 +423,8 @@ class MPISimulation:
         total = self.n
         if self.rank != 0:
             return _NullWriter()
-        from ..io import TrajectoryWriter
-        box = self.scene["box"]
-        return TrajectoryWriter(path, n_capacity=max(total, 1), box_lo=box["lo"], box_hi=box["hi"],
-                                boundary=box["boundary"], dtype=self.sim.dtype, scene_text=self.scene.text,
-                                overwrite=overwrite)
+        from ..io import open_trajectory
+        return open_trajectory(self.sim, path, total, overwrite=overwrite)
 
     def write_frame(self, writer):
         """Gather every attribute to rank 0 (sorted by id) and let the model write its serial frame."""
@@ -495,4 +438,4 @@ class MPISimulation:
 
         The same loop: it calls this wrapper's ``step`` and ``write_frame``; ``step_count``
         and ``be`` come from the model through ``__getattr__``."""
-        Simulation.run(self, steps, writer, every, progress if self.rank == 0 else None)
+        Engine.run(self, steps, writer, every, progress if self.rank == 0 else None)

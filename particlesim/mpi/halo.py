@@ -1,10 +1,12 @@
 """Packing particles into byte buffers, and the halo (ghost) exchange.
 
-A message is one contiguous ``uint8`` buffer holding, for ``m`` particles, every attribute in
-``ParticleState.names`` one after the other (each a C-ordered ``(k, m)`` or ``(m,)`` block,
-padded to 8 bytes), so ghosts and migrants carry *every* attribute a model registered
-(id, age, colour, orientation, user attributes) and nothing is pickled: counts go first,
-then the buffers, with ``Sendrecv`` on NumPy memory.
+A message is one contiguous ``uint8`` buffer holding, for ``m`` particles, every travelling
+attribute (``ParticleState.travelling_names``: the persistent and ghost ones, in ``names``
+order) one after the other (each a C-ordered ``(k, m)`` or ``(m,)`` block, padded to 8 bytes),
+so ghosts and migrants carry every attribute a model registered to travel (id, age, colour,
+orientation, user attributes) and nothing is pickled: counts go first, then the buffers, with
+``Sendrecv`` on NumPy memory. Scratch attributes never travel: unpacking leaves them as they
+are.
 
 The ghost exchange is the classic two-phase shift: every rank sends its top ghost cells to
 the right and receives the left neighbour's, then sends its bottom cells to the left and
@@ -37,12 +39,13 @@ def _select(be, ks, flags, n):
 
 
 class Layout:
-    """Where each attribute of ``names`` lies in a message of ``m`` particles."""
+    """Where each attribute of ``names`` (default: the state's travelling attributes) lies in a
+    message of ``m`` particles."""
 
     def __init__(self, state, names=None):
         self.fields = []
-        for name in (names or state.names):
-            comps, kind = ATTRIBUTES[name]
+        for name in (names or state.travelling_names):
+            comps, kind, _ = ATTRIBUTES[name]
             dt = state.dtype if kind == "real" else np.dtype(kind)
             self.fields.append((name, comps, np.dtype(dt)))
         self.bytes_per_particle = sum(c * dt.itemsize for _, c, dt in self.fields)
@@ -66,7 +69,11 @@ class Layout:
 
 
 class Packer:
-    """Pack particles of a state into a message buffer and unpack messages into a state."""
+    """Pack particles of a state into a message buffer and unpack messages into a state.
+
+    ``names``: the attributes a message carries, in order (default
+    ``state.travelling_names``; a ghost refresh names the few it re-sends).
+    """
 
     def __init__(self, state, names=None):
         self.state = state
@@ -87,10 +94,10 @@ class Packer:
             src = st[name]
             dst = views[name]
             if be.name == "cpu":
-                ks.launch("k_mpi_gather_rows" if c > 1 else "k_gather_scalar", m, idx, src, dst)
+                ks.launch("k_gather_rows" if c > 1 else "k_gather_scalar", m, idx, src, dst)
             else:
                 tmp = be.empty(dst.shape, dt)
-                ks.launch("k_mpi_gather_rows" if c > 1 else "k_gather_scalar", m, idx, src, tmp)
+                ks.launch("k_gather_rows" if c > 1 else "k_gather_scalar", m, idx, src, tmp)
                 dst[...] = be.to_host(tmp)
         return buf[:nb]
 
@@ -105,7 +112,7 @@ class Packer:
             src = views[name]
             if be.name != "cpu":
                 src = be.asarray(src)
-            ks.launch("k_mpi_put_rows" if c > 1 else "k_put_scalar", m, src, st[name], offset)
+            ks.launch("k_put_rows" if c > 1 else "k_put_scalar", m, src, st[name], offset)
 
 
 class Traffic:
@@ -151,7 +158,7 @@ class Halo:
     def __init__(self, comm, decomp, state, traffic=None):
         self.comm, self.dec, self.state = comm, decomp, state
         self.traffic = traffic
-        self.packer = Packer(state)
+        self.packer = Packer(state, state.travelling_names)
         self._plan = None
         self._flags = None
 

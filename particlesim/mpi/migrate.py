@@ -1,4 +1,6 @@
-"""Migration: particles whose position left the slab move to the owning rank with every attribute.
+"""Migration: particles whose position left the slab move to the owning rank with every travelling
+attribute (:attr:`~particlesim.state.ParticleState.travelling_names`: persistent and ghost; a
+model's scratch attributes stay behind and are undefined for the arrivals).
 
 Each owned particle's route (signed hop count to its owner, the shorter way round a periodic
 ring) is computed on the device; one ``Allreduce(MAX)`` of the longest route tells every rank
@@ -18,11 +20,10 @@ class Migrator:
     def __init__(self, comm, decomp, state, traffic=None):
         self.comm, self.dec, self.state = comm, decomp, state
         self.traffic = traffic
-        self.packer = Packer(state)
+        self.packer = Packer(state, state.travelling_names)
         self.ks = self.packer.ks
         self.be = state.be
         self._cap = 0
-        self._spare = {}
         self.cells = self.owners = self.route = self.flags = None
         self.rounds = 0
         self.moved = 0
@@ -155,16 +156,5 @@ class Migrator:
         self._gather(perm, kept)
 
     def _gather(self, perm_host, kept):
-        st, be, ks = self.state, self.be, self.ks
-        perm = perm_host if be.name == "cpu" else be.asarray(perm_host, np.int64)
-        perm = np.ascontiguousarray(perm, np.int64) if be.name == "cpu" else perm
-        for name in st.names:
-            a = st.arrays[name]
-            spare = self._spare.get(name)
-            if spare is None or spare.shape != a.shape or spare.dtype != a.dtype:
-                spare = be.empty(a.shape, a.dtype)
-            if kept:
-                ks.launch("k_mpi_gather_rows" if a.ndim == 2 else "k_gather_scalar", kept, perm, a, spare)
-            st.arrays[name] = spare
-            self._spare[name] = a
-        st.n = kept
+        """Keep the particles ``perm_host[:kept]`` (host int64 indices), in that order."""
+        self.state.permute(perm_host, kept)

@@ -185,7 +185,7 @@ def run(a):
             _, exposure = render_file(a.file, a.frame, a.out, overwrite=a.overwrite, **kw)
             print(f"picture    {a.out} (frame {a.frame}, {kw['width']}x{kw['height']}, exposure {exposure:.4g})")
         if a.movie:
-            from ..cli import Progress
+            from ..timing import Progress
             n = render_movie(a.file, a.movie, fps=a.fps, overwrite=a.overwrite, progress=Progress(1), **kw)
             print(f"movie      {a.movie} ({n} frames at {a.fps:g} fps)")
     except RenderError as e:

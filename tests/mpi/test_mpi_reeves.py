@@ -237,7 +237,7 @@ def test_fireworks_division_equals_serial(comm):
 
 def test_child_ids_derive_from_the_parent(comm):
     """A spark's id holds its shell's id in the low bits; an ember's holds its spark's."""
-    from particlesim.kernels import emitters as E
+    from particlesim.models.reeves import emitters as E
     sc = scene_from_text(FIREWORKS, "<mpi reeves>")
     par = MPISimulation(sc)
     par.step(40)

@@ -8,7 +8,7 @@ picks the rule set:
     a field of view, obstacle avoidance by look-ahead (sphere obstacles, extra planes and
     the walls of non-periodic box axes) and an optional goal or cyclic path of waypoints;
     the urges are allocated in priority order from an acceleration budget
-    ``max_force / mass`` (see :mod:`particlesim.kernels.boids` for every formula). Speeds
+    ``max_force / mass`` (see :mod:`particlesim.models.boids.kernels` for every formula). Speeds
     are clamped to ``[min_speed, max_speed]``; symplectic Euler with the scene's ``dt``.
     The scene's ``[scene] integrator`` is not used.
 ``"vicsek"``
@@ -37,24 +37,24 @@ import math
 
 import numpy as np
 
-from .. import rng
-from ..grid import UniformGrid
-from ..kernels import boids as kb
-from ..kernels.integrate import OPEN, PERIODIC, REFLECT
-from ..neighbour_list import scene_list
-from ..scene import SceneError
-from ..simulation import Simulation, initial_particles, register_model
-from ..state import ParticleState, register_attribute
-from ..timing import PhaseTimer
+from ... import rng
+from ...engine import Engine
+from ...grid import UniformGrid
+from ...model_registry import register_model
+from ...neighbour_list import scene_list
+from ...scene import SceneError
+from ...state import ParticleState, register_attribute
+from ..particles import SECTION as PARTICLES, check_particles, check_radius_fits, initial_particles
+from . import kernels as kb
+from .schema import BOIDS
 
 register_attribute("heading", 3)        # unit velocity direction
 register_attribute("up", 3)             # banked up vector, unit, perpendicular to heading
 register_attribute("side", 3)           # heading x up
 register_attribute("waypoint", 1, np.int64)  # index of the path point a boid seeks
-register_attribute("boid_nn2", 1)       # scratch: squared nearest-neighbour distance
-register_attribute("boid_close", 1)     # scratch: neighbours closer than min_distance
+register_attribute("boid_nn2", 1, role="scratch")    # squared nearest-neighbour distance
+register_attribute("boid_close", 1, role="scratch")  # neighbours closer than min_distance
 
-_BC = {"reflect": REFLECT, "periodic": PERIODIC, "open": OPEN}
 _ATTRS = ("pos", "vel", "force", "radius", "inv_mass", "id", "heading", "up", "side", "waypoint",
           "boid_nn2", "boid_close")
 
@@ -99,23 +99,29 @@ def _unit_rows(a, fallback):
 
 
 @register_model("boids")
-class BoidsSimulation(Simulation):
+class BoidsSimulation(Engine):
     """Reynolds boids or the Vicsek model (``[boids] rules``) on the shared grid and kernels.
 
-    Same API as :class:`~particlesim.simulation.Simulation`: ``step``, ``run``,
+    Same API as every model (:class:`~particlesim.engine.Engine`): ``step``, ``run``,
     ``observables``, ``host_state``, ``write_frame``; ``compute_forces`` fills ``force``
     with mass times the steering acceleration (Reynolds).
     """
 
-    def __init__(self, scene, backend="cpu", precision=None, profile=False, substeps=None):
+    sections = {"particles": PARTICLES, "boids": BOIDS}
+    frame_names = ("pos", "vel", "id", "heading", "up", "side")
+
+    @classmethod
+    def check_scene(cls, sc):
+        check_particles(sc)
+        check_radius_fits(sc)
+
+    def setup(self, substeps):
         if substeps not in (None, 1, "1", "auto"):
             raise ValueError(f"boids take no contact substeps (got substeps={substeps!r})")
-        scene = self._bind_run(scene, backend, precision)
+        scene = self.scene
         s, b, box = scene["scene"], scene["boids"], scene["box"]
         self.integrator = "symplectic-euler"
         self.dt = s["dt"]
-        self.collisions = False
-        self.contact_time = math.inf
         self.rules = b["rules"]
         self.dims = b["dims"]
         self._validate()
@@ -147,13 +153,7 @@ class BoidsSimulation(Simulation):
                        waypoint=np.zeros(n, np.int64), boid_nn2=np.zeros(n), boid_close=np.zeros(n))
         self._mass = float(mass[0])
         self._radius = float(radius.max())
-
-        self.bc = self.be.asarray([_BC[x] for x in box["boundary"]], np.int64)
-        self.ip = self.be.asarray(np.concatenate([[self.dt], [0.0, 0.0, 0.0], [1.0, box["wall_restitution"]],
-                                                  box["lo"], box["hi"]]), self.dtype)
-        self.timer = PhaseTimer(self.be, profile)
-        self.step_count = 0
-        self.time = 0.0
+        self.ip, self.bc = self._box_parameters(self.dt)
 
         periodic = [x == "periodic" for x in box["boundary"]]
         skin = b["skin"]
@@ -171,7 +171,6 @@ class BoidsSimulation(Simulation):
         # initial frames from the initial velocities
         st = self.state
         self.ks.launch("k_boids_frame_init", n, st["vel"], st["heading"], st["up"], st["side"], self.bp)
-        self.check_finite()
 
     # -- setup ---------------------------------------------------------------------------------
     def _validate(self):
@@ -293,42 +292,28 @@ class BoidsSimulation(Simulation):
         self.nn_mp = be.asarray([self.min_distance ** 2, self.cutoff ** 2], dt)
 
     # -- the step ------------------------------------------------------------------------------
-    substeps = 1  # boids take no contact substeps
-
-    def has_energy_source(self):
-        """Self-propelled: kinetic energy is not conserved (no energy-growth check)."""
-        return True
-
-    def step(self, nsteps=1):
-        """Advance ``nsteps`` steps (checks for NaN/Inf every ``[scene] check_every`` steps)."""
-        check = self.scene["scene"]["check_every"]
-        for _ in range(nsteps):
-            self._step_once()
-            self.step_count += 1
-            self.time = self.step_count * self.dt
-            if self.step_count % check == 0:
-                self.check_finite()
-
-    def _grid_arrays(self, vel=None):
+    def _grid_arrays(self, vel="vel"):
         st = self.state
-        return {"pos": st["pos"], "vel": st["vel"] if vel is None else vel}
+        return {"pos": st["pos"], "vel": st[vel]}
 
-    def compute_forces(self, vel=None, reuse=None):
+    def compute_forces(self, vel="vel", reuse=None):
         """Reynolds: force = mass * the prioritised steering acceleration at the current state.
-        Vicsek: the new velocities (:meth:`_vicsek_pass`). The MPI driver wraps this pass.
+        Vicsek: the new velocities (:meth:`_vicsek_pass`). Both inside the step context's
+        pair pass (under MPI: migration and ghosts first).
 
         With a Verlet list (``[boids] skin > 0``) the pass walks the list, built when
         ``reuse`` is False or (None) when some boid moved more than skin / 2 since the last
         build; otherwise the 27-cell loop runs on a fresh grid."""
-        if self.rules == "vicsek":
-            return self._vicsek_pass()
-        st = self.state
-        ks, gp, table, order, data = self._pair_view(self._grid_arrays(vel), reuse=reuse, own_cutoff=True,
-                                                     timer=self.timer)
-        with self.timer.phase("collide"):
-            ks.launch("k_boids_steer", st.n, gp, self.grid.gi, table, order, data,
-                      self.mp, self.bp, self.bi, self.spheres, self.planes, self.path,
-                      st["waypoint"], st["inv_mass"], st["radius"], st["force"])
+        with self.ctx.pair_pass((vel,), reuse) as reuse:
+            if self.rules == "vicsek":
+                return self._vicsek_pass()
+            st = self.state
+            ks, gp, table, order, data = self.pair_view(self._grid_arrays(vel), reuse=reuse, own_cutoff=True,
+                                                        timer=self.timer)
+            with self.timer.phase("collide"):
+                ks.launch("k_boids_steer", st.n, gp, self.grid.gi, table, order, data,
+                          self.mp, self.bp, self.bi, self.spheres, self.planes, self.path,
+                          st["waypoint"], st["inv_mass"], st["radius"], st["force"])
 
     def _step_once(self):
         st = self.state
@@ -405,13 +390,7 @@ class BoidsSimulation(Simulation):
         }
 
     # -- output --------------------------------------------------------------------------------
-    def host_state(self, names=("pos", "vel", "id")):
-        return self.state.to_host(names)
-
-    def write_frame(self, writer):
-        h = self.host_state(("pos", "vel", "id", "heading", "up", "side"))
+    def frame_extra(self, h):
+        """The boids' local frames and their quaternions (n, 4) as ``(w, x, y, z)``."""
         q = frame_quaternion(h["heading"], h["up"], h["side"])
-        extra = {"heading": h["heading"], "up": h["up"], "side": h["side"],
-                 "orientation": q.astype(self.dtype)}
-        writer.write_frame(self.step_count, self.time, position=h["pos"], velocity=h["vel"], ids=h["id"],
-                           count=self.state.n, observables=self.observables(), extra=extra)
+        return {"heading": h["heading"], "up": h["up"], "side": h["side"], "orientation": q.astype(self.dtype)}

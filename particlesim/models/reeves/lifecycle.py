@@ -12,10 +12,10 @@ Parameters are small arrays the host packs once:
 * per group (one group per emitter) ``gi[g, RV_GI_*]`` and ``gp[g, RV_GP_*]``;
 * death ``di[RV_DI_*]`` and ``dp[RV_DP_*]``.
 
-Births (emission, division) are placed by prefix sums (:func:`k_reeves_tile_sum`,
-``k_scan_exclusive``, :func:`k_reeves_tile_offsets`): deterministic, no atomics.
+Births (emission, division) are placed by the shared prefix sums (:mod:`particlesim.scan`):
+deterministic, no atomics.
 """
-from ..backend.registry import device, kernel
+from ...backend.registry import device, kernel
 
 # -- forces -------------------------------------------------------------------------------
 RV_F_GRAVITY = 0   # fp = [gx, gy, gz]
@@ -293,39 +293,6 @@ def k_reeves_step(i, dt, nf, fi, fp, gi, gp, di, dp, pos, vel, age, life, grp, c
 
 
 @kernel
-def k_reeves_tile_sum(i, cnt, n, tile, sums):
-    """sums[i] = sum of cnt over tile i."""
-    s = 0
-    b = i * tile
-    e = min(b + tile, n)
-    for k in range(b, e):
-        s += cnt[k]
-    sums[i] = s
-
-
-@kernel
-def k_reeves_tile_offsets(i, cnt, n, tile, sums, off):
-    """off[k] = exclusive prefix sum of cnt (sums holds the scanned tile sums)."""
-    s = sums[i]
-    b = i * tile
-    e = min(b + tile, n)
-    for k in range(b, e):
-        off[k] = s
-        s += cnt[k]
-
-
-@kernel
 def k_reeves_user_rate(i, dt, grp, urate, arr):
     """User attribute: arr += urate[group] * dt."""
     arr[i] += urate[grp[i]] * dt
-
-
-@kernel
-def k_reeves_tile_ke(i, vel, n, tile, out):
-    """out[i] = sum over tile i of |v|^2 / 2 (unit mass: Reeves particles have none)."""
-    s = real(0.0)  # noqa: F821
-    b = i * tile
-    e = min(b + tile, n)
-    for k in range(b, e):
-        s += real(0.5) * (vel[0, k] * vel[0, k] + vel[1, k] * vel[1, k] + vel[2, k] * vel[2, k])  # noqa: F821
-    out[i] = s

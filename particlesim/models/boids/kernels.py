@@ -25,7 +25,7 @@ Model parameters ``mp`` (real): ``[R_sep^2, R_ali^2, R_coh^2, cos(fov/2)]`` (Rey
 Boid parameters ``bp`` (real) and ``bi`` (int64): see the ``BOIDS_BP_*`` / ``BOIDS_BI_*``
 constants. Neighbour data: ``data = (pos, vel)`` in the grid's iteration order.
 """
-from ..backend.registry import device, kernel, reassociable
+from ...backend.registry import device, kernel, reassociable
 
 # bp: real boid parameters
 BOIDS_BP_WSEP = 0

@@ -13,12 +13,12 @@ One step::
     divide    k_reeves_child_count, prefix sum (tiles), k_reeves_children appends after n; a
               child's id derives from its parent's id and its index (no counter)
     compact   ParticleState.compact(keep): stable removal of the dead
-    exchange  compute_forces(): no force pass (the particles do not interact); the hook the
-              MPI driver wraps to migrate particles that left the rank's slab
+    exchange  ctx.migrate(): no force pass (the particles do not interact); under MPI the
+              particles that left the rank's slab move to their owners
 
-Under MPI (``self.mpi`` set by :class:`~particlesim.mpi.driver.MPISimulation`) every rank
-computes every emitter's count (the same numbers), advances ``next_id`` by it, and creates
-the births ``k`` of its share ``N r / P .. N (r + 1) / P``: a birth's id, random numbers and
+Under MPI every rank computes every emitter's count (the same numbers), advances
+``next_id`` by it, and creates the births ``k`` of its share ``ctx.share(N)`` (``N r / P ..
+N (r + 1) / P``): a birth's id, random numbers and
 attributes depend on ``k`` and the step only, children on their parent only, so the union
 over the ranks is the serial set for every P, with no communication for ids.
 
@@ -30,13 +30,15 @@ import math
 
 import numpy as np
 
-from ..kernels import emitters as E
-from ..kernels import lifecycle as L
-from .. import rng
-from ..scene import SceneError
-from ..simulation import Simulation, SimulationError, register_model
-from ..state import ParticleState, register_attribute
-from ..timing import PhaseTimer
+from ... import rng
+from ...engine import Engine, SimulationError
+from ...model_registry import register_model
+from ...scan import exclusive_offsets
+from ...scene import SceneError
+from ...state import ParticleState, register_attribute
+from . import emitters as E
+from . import lifecycle as L
+from .schema import ARRAY_SECTIONS, SECTIONS
 
 register_attribute("age", 1)          # time since birth
 register_attribute("lifetime", 1)     # age at which the particle dies
@@ -130,15 +132,17 @@ def _unit(v):
 
 
 @register_model("reeves")
-class ReevesSimulation(Simulation):
-    """Reeves particle systems on one backend (same API as :class:`~particlesim.simulation.Simulation`).
+class ReevesSimulation(Engine):
+    """Reeves particle systems on one backend (same API as every model,
+    :class:`~particlesim.engine.Engine`).
 
     Allocates only pos, vel, id, age, lifetime, group, the optional attributes listed in
     ``[attributes] use`` and the user attributes of ``[attributes] user``; composes no grid
     and no collision kernel.
     """
 
-    uses_particles_section = False
+    sections = SECTIONS
+    array_sections = ARRAY_SECTIONS
 
     # -- scene checks (called by scene validation) -------------------------------------------
     @classmethod
@@ -158,8 +162,7 @@ class ReevesSimulation(Simulation):
         if bad:
             raise SceneError(src, "attributes", "user", f"{bad[0]!r} is a built-in attribute name")
         names = []
-        from ..scene import ARRAY_SCHEMA
-        eschema = ARRAY_SCHEMA["emitters"]
+        eschema = ARRAY_SECTIONS["emitters"]
         for k, em in enumerate(ems):
             where = f"emitters #{k}"
             if em["name"] is None:
@@ -249,29 +252,16 @@ class ReevesSimulation(Simulation):
             raise SceneError(src, "death", "alpha_below", "needs 'alpha' in [attributes] use")
         if d["brightness_below"] is not None and "color" not in use:
             raise SceneError(src, "death", "brightness_below", "needs 'color' in [attributes] use")
-        box = sc["box"]
-        if np.any(box["hi"] <= box["lo"]):
-            raise SceneError(src, "box", "hi", "must exceed lo on every axis")
 
     # -- composition ---------------------------------------------------------------------------
-    def __init__(self, scene, backend="cpu", precision=None, profile=False, substeps=None):
-        # Not Simulation.__init__: that one builds the DEM state from [particles]; this model
-        # starts empty and composes no grid and no contact model.
-        scene = self._bind_run(scene, backend, precision)
+    def setup(self, substeps):
+        # the state starts empty: particles come from the emitters, not from [particles]
+        scene = self.scene
         s = scene["scene"]
         self.integrator = "symplectic-euler"
         self.dt = s["dt"]
         self.seed = int(s["seed"])
-        self.collisions = False
-        self.grid = None
-        self.contact_time = math.inf
-        self.model_bindings = {}
-        self.ks = self.kernel_set({})
-        self.timer = PhaseTimer(self.be, profile)
-        self.step_count = 0
-        self.time = 0.0
         self.substeps = 1 if substeps in (None, "auto") else int(substeps)
-        self._energy_ref = None
 
         at = scene["attributes"]
         self.use = tuple(a for a in OPTIONAL if a in at["use"])
@@ -346,7 +336,7 @@ class ReevesSimulation(Simulation):
             dv[r] = rule["count_mean"], rule["count_variance"]
             dvi[r] = self.enames.index(rule["children"])
         self.nrules = len(rules)
-        # child ids: the child index (+1) lives in a cb-bit chunk of the id (kernels/emitters.py)
+        # child ids: the child index (+1) lives in a cb-bit chunk of the id (emitters.py)
         bound = max([int(math.ceil(rule["count_mean"] + abs(rule["count_variance"]) + 1)) for rule in rules],
                     default=1)
         self.child_bits = max(1, bound.bit_length())
@@ -518,17 +508,6 @@ class ReevesSimulation(Simulation):
                 st["shape"] if "shape" in u else self._dummy_int)
 
     # -- the step ------------------------------------------------------------------------------
-    def _share(self, m):
-        """(k0, k1): the births 0 .. m-1 of one emitter this rank creates (all of them on one rank)."""
-        mpi = getattr(self, "mpi", None)
-        if mpi is None or mpi.size == 1:
-            return 0, m
-        return m * mpi.rank // mpi.size, m * (mpi.rank + 1) // mpi.size
-
-    def compute_forces(self, *args, **kw):
-        """No force pass: Reeves particles do not interact. The hook the MPI driver wraps (called
-        once per step, after compaction) to migrate the particles that left the rank's slab."""
-
     def _step_once(self):
         st, ks, be = self.state, self.ks, self.be
         s, t = self.step_count, self.step_count * self.dt
@@ -544,7 +523,7 @@ class ReevesSimulation(Simulation):
             raise SimulationError(f"step {s}: emission id {self.next_id + total - 1} needs more than "
                                   f"{E.RV_ID_EMIT_BITS} bits (with [[division]] rules children take the "
                                   "higher id bits)")
-        shares = [self._share(m) for m in counts]
+        shares = [self.ctx.share(m) for m in counts]
         births = sum(k1 - k0 for k0, k1 in shares)
         with self.timer.phase("emit"):
             if total:
@@ -583,7 +562,9 @@ class ReevesSimulation(Simulation):
             total = st.n
             kept = st.compact(self.keep)
         self.last = {"births": births, "deaths": total - kept, "children": children}
-        self.compute_forces()
+        # no force pass (the particles do not interact): under MPI the particles that left
+        # this rank's slab move to their owners
+        self.ctx.migrate()
 
     def _zeros_int(self, m):
         z = getattr(self, "_zi", None)
@@ -596,13 +577,7 @@ class ReevesSimulation(Simulation):
         divided = st["divided"] if self._once else self._dummy_int
         ks.launch("k_reeves_child_count", n, self.seed, self.div, st["id"], self.dv, self.cnt, self.child_bits,
                   1 if self._once else 0, divided, self._err)
-        tile = max(64, -(-n // 256))
-        nt = -(-n // tile)
-        sums = be.zeros(nt + 1, np.int64)
-        ks.launch("k_reeves_tile_sum", nt, self.cnt, n, tile, sums)
-        ks.launch("k_scan_exclusive", 1, sums, nt)
-        ks.launch("k_reeves_tile_offsets", nt, self.cnt, n, tile, sums, self.off)
-        c = int(be.to_host(sums[nt:nt + 1])[0])
+        c = exclusive_offsets(be, ks, self.cnt, n, self.off)  # each parent's first child slot
         if int(be.to_host(self._err)[0]):
             raise SimulationError(f"step {self.step_count}: a division child's id does not fit in 63 bits "
                                   f"(too many generations of division at {self.child_bits} bits per child index "
@@ -621,9 +596,6 @@ class ReevesSimulation(Simulation):
         st.n = n + c
         return c
 
-    def has_energy_source(self):
-        return True  # emitters inject particles and energy
-
     def checkpoint_extra(self):
         return {**super().checkpoint_extra(), "reeves_next_id": np.array([self.next_id], np.int64)}
 
@@ -632,37 +604,23 @@ class ReevesSimulation(Simulation):
         if "reeves_next_id" in extra:
             self.next_id = int(np.asarray(extra["reeves_next_id"])[0])
 
-    # -- reductions and output -----------------------------------------------------------------
-    def kinetic_energy(self):
-        """Sum of |v|^2 / 2 over live particles (unit mass; deterministic tile sums)."""
-        tile, nt = self._tiles()
-        out = self.be.zeros(nt, self.dtype)
-        self.ks.launch("k_reeves_tile_ke", nt, self.state["vel"], self.state.n,
-                       tile, out)
-        return float(np.sum(self.be.to_host(out), dtype=np.float64))
-
+    # -- output --------------------------------------------------------------------------------
     def observables(self):
         return {"particle_count": float(self.state.n), "kinetic_energy": self.kinetic_energy(),
                 "births": float(self.last["births"]), "deaths": float(self.last["deaths"]),
                 "children": float(self.last["children"])}
 
-    def open_writer(self, path, overwrite=False):
-        from ..io import TrajectoryWriter
-        box = self.scene["box"]
-        return TrajectoryWriter(path, n_capacity=max(self.state.n, 1), box_lo=box["lo"], box_hi=box["hi"],
-                                boundary=box["boundary"], dtype=self.dtype, scene_text=self.scene.text,
-                                overwrite=overwrite)
+    @property
+    def frame_names(self):
+        return ("pos", "vel", "id", "age") + self.use + tuple(user_attribute(u) for u in self.users)
 
     def frame_fields(self):
         """Host arrays of one frame: pos, vel, id and the extra per-particle fields."""
-        names = ("pos", "vel", "id", "age") + self.use + tuple(user_attribute(u) for u in self.users)
-        return self.state.to_host(names)
+        return self.state.to_host(self.frame_names)
 
-    def write_frame(self, writer):
-        h = self.frame_fields()
+    def frame_extra(self, h):
         extra = {k: h[k] for k in self.use}
         extra["age"] = h["age"]
         for u in self.users:
             extra[u] = h[user_attribute(u)]
-        writer.write_frame(self.step_count, self.time, position=h["pos"], velocity=h["vel"], ids=h["id"],
-                           count=self.state.n, observables=self.observables(), extra=extra)
+        return extra

@@ -24,7 +24,7 @@ Emitter parameters are one row of ``ep`` (real, ``RV_EP_N`` columns) and ``ei`` 
 Attributes a scene does not allocate are passed as 1-element dummies and skipped
 (``flags = [has_color, has_alpha, has_size, has_shape]``).
 """
-from ..backend.registry import device, kernel
+from ...backend.registry import device, kernel
 
 # -- emitter real parameters (columns of ep) -----------------------------------------------
 RV_EP_CX = 0          # centre (3)

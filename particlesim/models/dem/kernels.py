@@ -19,7 +19,7 @@ and the grid neither gathers nor reads the per-particle arrays.
 The force is evaluated as ``F = (spring - k_t v_n) n + (eta + k_t) v_rel + k_att r``, the
 same expression regrouped: one square root and one division per contact.
 """
-from ..backend.registry import device, kernel
+from ...backend.registry import device, kernel
 
 
 @device

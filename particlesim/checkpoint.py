@@ -39,6 +39,8 @@ A serial run ignores ``/mpi``. An MPI run with the same P restores every rank's 
 its own order with the same slab bounds (bitwise the uninterrupted run); with another P, or
 from a serial file, it redistributes the particles (sorted by id) by a fresh decomposition.
 """
+import glob
+import io
 import os
 
 import h5py
@@ -70,10 +72,66 @@ def write(sim, path, arrays, n, grid, extra, more=None):
     """Write a checkpoint of ``sim``'s scene, step and time holding the particle ``arrays``
     (name -> host array of ``n`` rows), the ``grid`` state and the model's ``extra``;
     ``more(f)`` may add groups before the file is flushed (the MPI driver's ``/mpi``).
-    Atomic: a temporary file, fsync, then a rename."""
+    Atomic: a temporary file, fsync, then a rename; a failed write raises OSError naming
+    ``path`` and leaves the previous checkpoint as it was."""
     path = os.fspath(path)
+    clean_stale_temporaries(path)
+    # HDF5 builds the file in memory and the bytes go out with plain writes: when the disk is
+    # full or a size limit is reached, an HDF5 file that fails to flush is left in a state that
+    # crashes the interpreter later; a failed os.write is just an OSError with its errno
+    buf = io.BytesIO()
+    _write_image(sim, buf, arrays, n, grid, extra, more)
     tmp = f"{path}.tmp-{os.getpid()}"
-    with h5py.File(tmp, "w") as f:
+    try:
+        try:
+            with open(tmp, "wb") as fh:
+                fh.write(buf.getbuffer())
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as e:
+            raise OSError(e.errno, e.strerror, path) from None
+        os.replace(tmp, path)
+    except BaseException:
+        # a full disk or a size limit must not leave a half file next to the last good checkpoint
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def _pid_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True      # another user's process: alive, and not ours to judge
+    except OSError:
+        return True
+    return True
+
+
+def clean_stale_temporaries(path):
+    """Remove ``{path}.tmp-PID`` files left by processes that died while writing (a kill during
+    a save leaves one; nothing else ever removes it). Temporaries of live processes are kept:
+    another run may be writing that checkpoint right now. Returns the paths removed."""
+    path = os.fspath(path)
+    removed = []
+    for tmp in glob.glob(glob.escape(path) + ".tmp-*"):
+        pid = tmp.rsplit(".tmp-", 1)[1]
+        if not pid.isdigit() or int(pid) == os.getpid() or _pid_alive(int(pid)):
+            continue
+        try:
+            os.unlink(tmp)
+            removed.append(tmp)
+        except OSError:
+            pass
+    return removed
+
+
+def _write_image(sim, buf, arrays, n, grid, extra, more):
+    with h5py.File(buf, "w") as f:
         f.attrs["format"] = FORMAT
         f.attrs["version"] = VERSION
         f.attrs["step"] = sim.step_count
@@ -100,9 +158,6 @@ def write(sim, path, arrays, n, grid, extra, more=None):
             ex.create_dataset(k, data=v)
         if more is not None:
             more(f)
-        f.flush()
-        os.fsync(f.id.get_vfd_handle())
-    os.replace(tmp, path)
 
 
 def _str(v):
@@ -153,9 +208,40 @@ def read(path, arrays=True):
 
 
 def scene_of(contents):
-    """The Scene a checkpoint was built from."""
-    from .scene import scene_from_text
-    return scene_from_text(contents["scene_text"], contents["source"], contents["overrides"])
+    """The Scene a checkpoint was built from. A scene that no longer validates is the
+    checkpoint's fault (the file was edited, or written by another version): the error names
+    the checkpoint, and the original file only as where the scene came from."""
+    from .scene import SceneError, scene_from_text
+    try:
+        return scene_from_text(contents["scene_text"], contents["source"], contents["overrides"])
+    except SceneError as e:
+        where = f"[{e.section}]" + (f" {e.key}" if e.key else "") + ": " if e.section else ""
+        raise CheckpointError(f"{contents['path']}: the scene stored in the checkpoint (from {e.file}) "
+                              f"is invalid: {where}{e.problem}") from None
+
+
+def check_state(path, arrays, names, n):
+    """Why the checkpoint's particle ``arrays`` cannot be resumed (a message naming the file),
+    or None: each of ``names`` present with ``n`` rows of its components, and finite positions
+    and velocities (a NaN would only surface as a failed run, blamed on a later step)."""
+    from .state import ATTRIBUTES
+    missing = set(names) - set(arrays)
+    if missing:
+        return f"{path}: state lacks attributes {sorted(missing)}"
+    for name in names:
+        a = np.asarray(arrays[name])
+        per = ATTRIBUTES[name][0] if name in ATTRIBUTES else None
+        want = None if per is None else ((n, per) if per > 1 else (n,))
+        if (want is not None and a.shape != want) or (want is None and (a.ndim == 0 or a.shape[0] != n)):
+            return (f"{path}: corrupt checkpoint: state/{name} has shape {a.shape}, "
+                    f"expected {want if want is not None else (n, '...')}")
+    for name in ("pos", "vel"):
+        if name in names and np.asarray(arrays[name]).dtype.kind == "f":
+            bad = np.nonzero(~np.isfinite(np.asarray(arrays[name])).reshape(n, -1).all(axis=1))[0]
+            if len(bad):
+                return (f"{path}: corrupt checkpoint: state/{name} holds NaN or infinite values "
+                        f"({len(bad)} rows, the first row {int(bad[0])})")
+    return None
 
 
 def apply_grid_state(sim, grid):
@@ -180,9 +266,9 @@ def load(path, backend="cpu", **kw):
                           substeps="auto" if auto else c["substeps"], **kw)
     arrays = c["state"]
     names = sim.state.persistent_names
-    missing = set(names) - set(arrays)
-    if missing:
-        raise CheckpointError(f"{path}: state lacks attributes {sorted(missing)}")
+    err = check_state(path, arrays, names, c["n"])
+    if err:
+        raise CheckpointError(err)
     apply_grid_state(sim, c["grid"])
     sim.state.set(c["n"], **{k: arrays[k] for k in names})
     sim.step_count = c["step"]

@@ -1,22 +1,61 @@
 """The ``particlesim`` command line: a thin layer over the Python API.
 
-Exit status: 0 on success, 2 for bad input (a scene file, an argument, an HDF5 file),
-1 when a run fails (NaN, instability).
+Exit status: 0 on success; 2 for bad input (a scene file, an argument, an HDF5 file, an output
+path that cannot be written), reported before anything is written; 1 when a run fails (NaN,
+instability, a disk that fills up), keeping what was written so far. Either way one line on
+stderr (docs/user-guide.md, *Exit codes and what is kept*).
 """
 import argparse
+import errno
 import os
+import re
+import signal
 import sys
+import tempfile
 import time
 import warnings
 
 from .timing import Progress
 
 EXIT_BAD_INPUT = 2
+EXIT_RUN_FAILED = 1
+
+#: set on MPI ranks other than 0 by :func:`main`: every rank meets the same bad input, and the
+#: user should read about it once
+_QUIET = False
+
+
+def _say(msg):
+    if not _QUIET:
+        print(msg, file=sys.stderr)
+        sys.stderr.flush()
 
 
 def _fail(msg):
-    print(f"particlesim: error: {msg}", file=sys.stderr)
+    _say(f"particlesim: error: {msg}")
     return EXIT_BAD_INPUT
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse's own error() prints the whole usage (18 lines for ``run``) before the problem;
+    one line that names the problem and where the usage is keeps the error readable."""
+
+    def error(self, message):
+        _say(f"particlesim: error: {message} (see '{self.prog} --help')")
+        self.exit(EXIT_BAD_INPUT)
+
+
+def _int_at_least(lo):
+    def check(v):
+        try:
+            k = int(v)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {v!r}") from None
+        if k < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {k}")
+        return k
+    check.__name__ = "int"
+    return check
 
 
 def _substeps_arg(v):
@@ -31,9 +70,126 @@ def _substeps_arg(v):
     return k
 
 
+# -- output paths, checked before anything runs ---------------------------------------------------
+
+#: kernel and device file systems: a file there is never a trajectory (/dev/shm is ordinary memory)
+_SYSTEM_DIRS = ("/proc", "/sys", "/dev")
+
+_CAUSES = {errno.ENOSPC: "no space left on device", errno.EFBIG: "file size limit reached",
+           errno.EDQUOT: "disk quota exceeded", errno.EIO: "input/output error",
+           errno.EROFS: "read-only file system", errno.EACCES: "permission denied",
+           errno.EPERM: "operation not permitted", errno.ENOENT: "no such file or directory"}
+
+
+def _errno_of(e):
+    code = getattr(e, "errno", None)
+    if isinstance(code, int) and code > 0:
+        return code
+    m = re.search(r"errno = (\d+)", str(e))   # h5py folds the OS error into its message
+    return int(m.group(1)) if m else None
+
+
+def _cause(e):
+    code = _errno_of(e)
+    if code in _CAUSES:
+        return _CAUSES[code]
+    if code:
+        return os.strerror(code).lower()
+    text = str(e).strip().splitlines()
+    return text[0] if text else type(e).__name__
+
+
+def _is_system_path(path):
+    real = os.path.realpath(path)
+    if real == "/dev/shm" or real.startswith("/dev/shm/"):
+        return False
+    return any(real == d or real.startswith(d + "/") for d in _SYSTEM_DIRS)
+
+
+def _dir_writable(d):
+    """Why no file can be created in directory ``d``, or None. A real file is made and removed:
+    permission bits say nothing for root, and nothing at all about read-only mounts."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".particlesim-probe-", dir=d)
+    except OSError as e:
+        return _cause(e)
+    os.close(fd)
+    os.unlink(probe)
+    return None
+
+
+def _output_problem(path, label, overwrite=True, must_exist=False, directory=False):
+    """Why ``path`` (named ``label`` in the message) cannot be written, or None."""
+    p = os.fspath(path)
+    where = f"{p} ({label})"
+    if _is_system_path(p):
+        return f"{where}: {os.path.realpath(p)} is a system path, not a place for output"
+    if directory:
+        if os.path.isdir(p):
+            problem = _dir_writable(p)
+            return f"{where}: cannot write in this directory: {problem}" if problem else None
+        if os.path.lexists(p):
+            return f"{where}: exists and is not a directory"
+    elif os.path.isdir(p):
+        return f"{where}: is a directory; give a file name (e.g. {os.path.join(p, 'run.h5')})"
+    if must_exist and not os.path.isfile(p):
+        return (f"{where}: no such trajectory; --resume appends to the trajectory of the run that "
+                f"wrote the checkpoint (give its --out), or run without --out")
+    if not directory and os.path.lexists(p):
+        if not os.path.isfile(p):
+            return f"{where}: exists and is not a regular file"
+        if not overwrite:
+            return f"{where}: output exists (use --overwrite to replace it)"
+        if not os.access(p, os.W_OK):
+            return f"{where}: the existing file is not writable"
+    parent = os.path.dirname(os.path.abspath(p))
+    if not os.path.isdir(parent):
+        return f"{where}: directory {parent} does not exist"
+    problem = _dir_writable(parent)
+    if problem:
+        return f"{where}: cannot write in {parent}: {problem}"
+    return None
+
+
+def _check_outputs(outputs):
+    """The first problem among ``outputs`` ((path, label, options) triples), or None; also two
+    outputs that are one file (the checkpoint would replace the trajectory)."""
+    seen = {}
+    for path, label, kw in outputs:
+        problem = _output_problem(path, label, **kw)
+        if problem:
+            return problem
+        real = os.path.realpath(path)
+        if real in seen:
+            return f"{path}: given as {seen[real]} and as {label}; they must be different files"
+        seen[real] = label
+    return None
+
+
+def _agreed(err):
+    """Under MPI, the first error any rank found, on every rank: a rank that went on alone would
+    wait forever in the first collective."""
+    if _mpi_size() <= 1:
+        return err
+    from .mpi import world
+    return next((e for e in world().allgather(err) if e), None)
+
+
+def _rank():
+    if _mpi_size() <= 1:
+        return 0
+    from .mpi import world
+    return world().rank
+
+
+def _label(a, option, scene):
+    return option if getattr(a, option.lstrip("-").replace("-", "_"), None) else f"[output] path of {scene.source}"
+
+
 def cmd_run(a):
-    from .checkpoint import CheckpointError
-    from .scene import load_scene
+    from .checkpoint import CheckpointError, clean_stale_temporaries
+    from .io import H5MDError
+    from .scene import SceneError, check_precision, load_scene
     from .simulation import Simulation, SimulationError, make_simulation
 
     t0 = time.perf_counter()
@@ -51,12 +207,17 @@ def cmd_run(a):
         scene = sim.scene
     else:
         scene = load_scene(a.scene or "cube", a.set or ())
+        if a.precision is not None and a.precision != scene["scene"]["precision"]:
+            try:
+                check_precision(scene, a.precision)
+            except SceneError as e:
+                return _fail(f"{e} (with --precision {a.precision})")
         sim = None
     total = a.steps if a.steps is not None else scene["scene"]["steps"]
     every = a.every or scene["output"]["every"]
     out = a.out or scene["output"]["path"]
     ckpt = a.checkpoint or (f"{out}.ckpt.h5" if out else "particlesim.ckpt.h5")
-    if not a.resume and out and os.path.exists(out) and not a.overwrite:
+    if not a.resume and out and os.path.isfile(out) and not a.overwrite:
         return _fail(f"{out}: output exists (use --overwrite to replace it, or --resume a checkpoint)")
     if a.render:
         from .render.command import check_run_render
@@ -65,6 +226,23 @@ def cmd_run(a):
             return _fail(err)
     from .render.live import plan as plan_live_frames
     live_plan, err = plan_live_frames(a, scene)  # --render-every K --frames DIR [--movie] (particlesim.render.live)
+    if err:
+        return _fail(err)
+    # every file the run will write, checked now: a missing directory found at the first
+    # checkpoint would throw away the whole run before it
+    outputs = []
+    if out:
+        outputs.append((out, _label(a, "--out", scene),
+                        {"must_exist": True} if a.resume else {"overwrite": a.overwrite}))
+    if a.checkpoint_every:
+        outputs.append((ckpt, "--checkpoint", {}))
+    if a.render:
+        outputs.append((a.render, "--render", {"overwrite": True}))
+    if live_plan is not None:
+        outputs.append((live_plan.frames, "--frames", {"directory": True}))
+        if live_plan.movie:
+            outputs.append((live_plan.movie, "--movie", {"overwrite": True}))
+    err = _agreed(_check_outputs(outputs))
     if err:
         return _fail(err)
     if sim is None and _mpi_size() > 1:
@@ -84,38 +262,66 @@ def cmd_run(a):
             live = LiveRenderer(sim, live_plan)
         except RenderError as e:
             return _fail(str(e))
+    if a.checkpoint_every and _rank() == 0:
+        clean_stale_temporaries(ckpt)   # left by a run killed while saving
     writer = None
     if out:
-        if a.resume and _mpi_size() > 1:
-            from .mpi.checkpoint import open_resume_writer
-            writer = open_resume_writer(sim, out)  # rank 0 appends, as below
-        elif a.resume:
-            from .io import open_trajectory
-            # frames after the checkpoint (written before a crash) are dropped, then re-made
-            writer = open_trajectory(sim, out, sim.state.n, resume=True)
-        else:
-            writer = sim.open_writer(out, overwrite=a.overwrite)
+        try:
+            if a.resume and _mpi_size() > 1:
+                from .mpi.checkpoint import open_resume_writer
+                writer = open_resume_writer(sim, out)  # rank 0 appends, as below
+            elif a.resume:
+                from .io import open_trajectory
+                # frames after the checkpoint (written before a crash) are dropped, then re-made
+                writer = open_trajectory(sim, out, sim.state.n, resume=True)
+            else:
+                writer = sim.open_writer(out, overwrite=a.overwrite)
+        except OSError as e:
+            return _fail(f"{out}: cannot open the trajectory: {_cause(e)}")
     ke0 = sim.kinetic_energy()
     t1 = time.perf_counter()
     progress = Progress(steps, a.progress)
+    writing = out                # the file a write failure is about
+    failed = n_frames = None
     try:
         done = 0
         chunk = a.checkpoint_every or steps
         while done < steps:
             k = min(chunk, steps - done)
+            writing = out
             (live.run if live is not None else sim.run)(k, writer=writer, every=every,
                                                         progress=lambda d, t: progress(done + d, steps))
             done += k
             if a.checkpoint_every:
+                writing = ckpt
                 sim.save_checkpoint(ckpt)
-    except SimulationError as e:
-        print(f"particlesim: run failed: {e}", file=sys.stderr)
         if writer is not None:
-            print(f"particlesim: {out} holds every frame up to the last good one", file=sys.stderr)
-        return 1
+            writing = out
+            w, writer = writer, None
+            n_frames = w.n_frames
+            w.close()           # the last flush can fail too: a write failure like the others
+    except SimulationError as e:
+        failed = f"{e}" + (f"; {out} holds every frame up to the last good one" if writer is not None else "")
+    except (OSError, H5MDError, CheckpointError, RuntimeError) as e:
+        if isinstance(e, RuntimeError) and _errno_of(e) is None:
+            raise                  # not a write failure: a bug, with its traceback
+        failed = _write_failure(e, writing, sim, out if writer is not None else None,
+                                ckpt if a.checkpoint_every else None)
+        if _mpi_size() > 1 and not isinstance(e, CheckpointError):
+            # only rank 0 writes frames: the other ranks wait in the next step's collectives
+            # and would never hear of it, so the job ends here (what was written stays)
+            print(f"particlesim: run failed: {failed}", file=sys.stderr, flush=True)
+            from .mpi import world
+            world().Abort(EXIT_RUN_FAILED)
     finally:
         if writer is not None:
-            writer.close()
+            try:
+                writer.close()
+            except (OSError, H5MDError, RuntimeError):
+                pass               # the failure being reported already says what is kept
+    if failed is not None:
+        _say(f"particlesim: run failed: {failed}")
+        return EXIT_RUN_FAILED
     t2 = time.perf_counter()
     ke1 = sim.kinetic_energy()
     print(f"scene      {scene.name} ({scene.source})")
@@ -128,8 +334,8 @@ def cmd_run(a):
     print(f"kinetic    {ke0:.6g} -> {ke1:.6g}")
     print(f"wall       {t2 - t1:.2f} s run + {t1 - t0:.2f} s setup/compile; "
           f"{sim.n * max(steps, 1) / max(t2 - t1, 1e-12) / 1e6:.2f} M particle-steps/s")
-    if writer is not None:
-        print(f"output     {out} ({writer.n_frames} frames every {every} steps)")
+    if n_frames is not None:
+        print(f"output     {out} ({n_frames} frames every {every} steps)")
     if a.checkpoint_every:
         print(f"checkpoint {ckpt} (step {sim.step_count})")
     if live is not None:
@@ -140,6 +346,21 @@ def cmd_run(a):
         from .render.command import render_after_run
         render_after_run(a.render, out, a)
     return 0
+
+
+def _write_failure(e, writing, sim, out, ckpt):
+    """One line: the file that could not be written, why, and what the run leaves behind."""
+    name = getattr(e, "filename", None)
+    if not name:
+        m = re.search(r"filename = '([^']*)'", str(e))
+        name = m.group(1) if m else writing
+    msg = f"{name}: cannot write: {_cause(e)} (at step {sim.step_count})"
+    kept = []
+    if out and os.path.isfile(out):
+        kept.append(f"{out} keeps the frames written before")
+    if ckpt and os.path.isfile(ckpt):
+        kept.append(f"{ckpt} keeps the last complete checkpoint")
+    return msg + ("; " + ", ".join(kept) if kept else "")
 
 
 def cmd_scenes(a):
@@ -186,20 +407,20 @@ def cmd_bench(a):
 
 
 def build_parser():
-    p = argparse.ArgumentParser(prog="particlesim", description="Particle systems on CPU, CUDA and MPI.")
+    p = _Parser(prog="particlesim", description="Particle systems on CPU, CUDA and MPI.")
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a scene")
     r.add_argument("scene", nargs="?", default=None, help="built-in scene name or FILE.toml (default: cube)")
-    r.add_argument("--steps", type=int)
+    r.add_argument("--steps", type=_int_at_least(0))
     r.add_argument("--out", help="trajectory file (H5MD); default: the scene's [output] path")
-    r.add_argument("--every", type=int, help="write a frame every K steps")
+    r.add_argument("--every", type=_int_at_least(1), help="write a frame every K steps")
     r.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
     r.add_argument("--precision", choices=("float32", "float64"))
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a scene key")
     r.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     r.add_argument("--progress", action="store_true", default=None, help="force the progress bar")
     r.add_argument("--substeps", type=_substeps_arg, help="substeps per step, or 'auto' (from dt/t_c)")
-    r.add_argument("--checkpoint-every", type=int, metavar="K", help="write a checkpoint every K steps")
+    r.add_argument("--checkpoint-every", type=_int_at_least(1), metavar="K", help="write a checkpoint every K steps")
     r.add_argument("--checkpoint", metavar="FILE", help="checkpoint path (default: OUT.ckpt.h5)")
     r.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from a checkpoint")
     r.add_argument("--render", metavar="PNG", help="also write a picture of the final frame")
@@ -241,24 +462,44 @@ def _mpi_size():
 
 
 def main(argv=None):
+    global _QUIET
     if _mpi_size() > 1:
         # like `python -m mpi4py`: an exception on any rank aborts the whole job with its message;
-        # only rank 0 prints the run summary
+        # only rank 0 prints the run summary and the error line (every rank meets the same
+        # bad input: P copies of it would only bury it)
         from .mpi import abort_on_exception, world
+        stdout, quiet = sys.stdout, _QUIET
         if world().rank != 0:
             sys.stdout = open(os.devnull, "w")
-        return abort_on_exception(_main, argv)
+            _QUIET = True
+        try:
+            return abort_on_exception(_main, argv)
+        finally:
+            if sys.stdout is not stdout:
+                sys.stdout.close()
+                sys.stdout = stdout
+            _QUIET = quiet
     return _main(argv)
 
 
 def _main(argv=None):
+    from .checkpoint import CheckpointError
     from .io import H5MDError
     from .scene import SceneError
 
-    args = build_parser().parse_args(argv)
+    try:
+        # a `ulimit -f` limit would kill the process mid-write (SIGXFSZ, no message); ignored,
+        # the write fails with EFBIG and the run ends with one line naming the file
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    except (ValueError, AttributeError, OSError):   # not the main thread, or no such signal
+        pass
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:    # --help (0) or a usage error (2, already reported in one line)
+        return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
     try:
         return args.func(args)
-    except (SceneError, H5MDError) as e:
+    except (SceneError, H5MDError, CheckpointError) as e:
         return _fail(str(e))
     except FileExistsError as e:
         return _fail(f"{e.filename or e}: output exists (use --overwrite to replace it)")

@@ -50,6 +50,11 @@ class SimulationError(RuntimeError):
     """The run went wrong (NaN/Inf state); the message names the step and the particle id."""
 
 
+class EnergyBlowUp(SimulationError):
+    """The energy of a scene with no energy source grew past ``[scene] energy_growth_limit``
+    times within a check interval: the run is unstable (``[scene] energy_check = "stop"``)."""
+
+
 def make_simulation(scene, backend="cpu", precision=None, **kw):
     """Build the model the scene's ``[scene] model`` names (default 'dem')."""
     return Engine(scene, backend=backend, precision=precision, **kw)
@@ -226,8 +231,9 @@ class Engine:
             pid = int(self.be.to_host(st["id"])[int(bad.min())])
         worst = self.ctx.allreduce(pid, "min")
         if worst != _NO_BAD:
+            hint = f"; {self._instability_hint()}" if self.dt_over_tc() > 0.2 else ""
             raise SimulationError(f"non-finite position or velocity at step {self.step_count} "
-                                  f"(t = {self.time:g}), particle id {worst}")
+                                  f"(t = {self.time:g}), particle id {worst}{hint}")
 
     def potential_energy_gravity(self):
         """sum of m (-g . x) of this process's particles, measured from the box's lowest point
@@ -257,13 +263,26 @@ class Engine:
 
     def _instability_hint(self):
         """What the energy warning suggests (a model with a time-step criterion says more)."""
-        return "(the time step is probably unstable)"
+        return "the time step is probably unstable"
+
+    def fastest_particle(self):
+        """``(speed, id)`` of the fastest particle of the whole system (collective under MPI)."""
+        st = self.state
+        speed, pid = 0.0, -1
+        if st.n:
+            v = st.to_host(("vel", "id"))
+            s2 = np.einsum("ij,ij->i", v["vel"].astype(np.float64), v["vel"].astype(np.float64))
+            k = int(np.argmax(s2))
+            speed, pid = float(math.sqrt(s2[k])), int(v["id"][k])
+        return self.ctx.allreduce((speed, pid), "max")
 
     def check_energy(self):
-        """Warn (:class:`EnergyWarning`) when the total energy grew by more than
+        """Stop the run (:class:`EnergyBlowUp`) or warn (:class:`EnergyWarning`), as
+        ``[scene] energy_check`` says, when the total energy grew by more than
         ``energy_growth_limit`` times over the last check interval in a scene without energy
         sources: the signature of an unstable time step. Collective under MPI."""
-        if not self.conserves_energy:
+        policy = self.scene["scene"]["energy_check"]
+        if not self.conserves_energy or policy == "off":
             return
         e = self.total_energy()
         ref = self._energy_ref
@@ -274,10 +293,16 @@ class Engine:
         limit = self.scene["scene"]["energy_growth_limit"]
         # potential energy is measured from the lowest point of the box, so e >= 0 and a
         # ratio means something
-        if e0 > 0 and e > limit * e0:
-            warnings.warn(f"{self.scene.source}: energy rose from {e0:.4g} to {e:.4g} between steps "
-                          f"{step0} and {self.step_count} with no energy source "
-                          f"{self._instability_hint()}", EnergyWarning, stacklevel=3)
+        if not (e0 > 0 and (e > limit * e0 or not math.isfinite(e))):
+            return
+        msg = (f"{self.scene.source}: energy rose from {e0:.4g} to {e:.4g} between steps {step0} and "
+               f"{self.step_count} with no energy source ({self._instability_hint()})")
+        if policy == "warn":
+            warnings.warn(msg, EnergyWarning, stacklevel=3)
+            return
+        speed, pid = self.fastest_particle()
+        raise EnergyBlowUp(f"{msg}; the fastest particle is id {pid} at speed {speed:.4g} (set [scene] "
+                           "energy_check = \"warn\" to run on)")
 
     def check_displacement(self):
         """At each check: the model's test of how far particles move per step (none here)."""
@@ -292,8 +317,10 @@ class Engine:
     def step(self, nsteps=1):
         """Advance ``nsteps`` time steps."""
         check = self.scene["scene"]["check_every"]
-        if self._energy_ref is None and nsteps and (self.step_count % check) + nsteps >= check:
-            # the reference energy for the instability check is taken before the first step
+        if self._energy_ref is None and nsteps:
+            # the reference energy for the instability check: before the first step, however
+            # the run is cut into calls (output intervals), so that every check compares
+            # check_every steps of growth
             self._energy_ref = (self.step_count, self.total_energy()) if self.conserves_energy else ()
         for _ in range(nsteps):
             for _ in range(self.substeps):
@@ -357,6 +384,14 @@ class Engine:
         return open_trajectory(self, path, max(self.state.n, 1), overwrite=overwrite)
 
     def write_frame(self, writer):
+        """Append the current frame to ``writer``, after the NaN/Inf check: a frame with a
+        non-finite position or velocity is never written (:class:`SimulationError`)."""
+        self.check_finite()
+        self._write_frame(writer)
+
+    def _write_frame(self, writer):
+        """The frame of the state this process holds (no collective: under MPI rank 0 calls it on
+        the gathered state)."""
         h = self.host_state(self.frame_names)
         extra = self.frame_extra(h)
         writer.write_frame(self.step_count, self.time, position=h["pos"], velocity=h["vel"], ids=h["id"],

@@ -184,6 +184,9 @@ SCHEMA = {
         "target_dt_over_tc": (positive, None),
         "substeps": (substeps, 1),
         "energy_growth_limit": (positive, 10.0),
+        # what an energy blow-up (growth past energy_growth_limit in a scene with no energy
+        # source) does: stop the run (SimulationError; the CLI exits 1), warn and go on, or nothing
+        "energy_check": (choice("stop", "warn", "off"), "stop"),
     },
     "box": {
         "lo": (vec3, [-1.0, -1.0, -1.0]),
@@ -312,7 +315,13 @@ def load_scene(spec, overrides=()):
         if not path.is_file():
             raise SceneError(spec, None, None, "no such scene file")
         source = str(path)
-        text = path.read_bytes().decode("utf-8", errors="replace")
+        data = path.read_bytes()
+        try:
+            # strict: a replaced byte would turn into a key or value nobody wrote
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise SceneError(source, None, None, f"not valid UTF-8 at byte offset {e.start} "
+                                                 f"(byte 0x{data[e.start]:02x}); TOML files are UTF-8") from None
     else:
         p = _builtin_path(spec)
         if not p.is_file():
@@ -441,8 +450,55 @@ def validate(raw, source="<scene>", text=""):
     if np.any(box["hi"] <= box["lo"]):
         raise SceneError(source, "box", "hi", f"must exceed lo on every axis (lo={box['lo'].tolist()}, "
                                               f"hi={box['hi'].tolist()})")
+    # before the model's checks: they compute with these values, and an overflowed one would
+    # show up there as a confusing downstream problem
+    _check_float_range(scene, scene["scene"]["precision"])
     model.check_scene(scene)  # the model's own cross-checks (raise SceneError)
+    _check_derived(scene, scene["scene"]["precision"])
     return scene
+
+
+def check_precision(scene, precision):
+    """Raise SceneError when a value of ``scene`` cannot be held by ``precision``: the scene was
+    validated with its own ``[scene] precision``, and ``--precision`` may choose another."""
+    _check_float_range(scene, precision)
+    _check_derived(scene, precision)
+
+
+def _float_problem(a, precision):
+    """Why the float values ``a`` do not survive the cast to ``precision``, or None."""
+    fi = np.finfo(np.dtype(precision))
+    a = np.abs(np.asarray(a, dtype=np.float64))
+    if np.any(a > fi.max):
+        return f"{a.max():g} overflows {precision} (largest {float(fi.max):.4g})"
+    tiny = (a != 0) & (a < fi.tiny)
+    if np.any(tiny):
+        # subnormal or flushed to zero: 1/m, r*r and the like turn into inf and NaN
+        return (f"{a[tiny].min():g} underflows {precision} (smallest normal {float(fi.tiny):.4g}); "
+                f"rescale the units")
+    return None
+
+
+def _check_float_range(scene, precision):
+    for sec, body in scene.sections.items():
+        entries = body if isinstance(body, list) else [body]
+        for k, entry in enumerate(entries):
+            where = f"{sec} #{k}" if isinstance(body, list) else sec
+            for key, v in entry.items():
+                if isinstance(v, float) or (isinstance(v, np.ndarray) and v.dtype.kind == "f"):
+                    problem = _float_problem(v, precision)
+                    if problem:
+                        raise SceneError(scene.source, where, key, problem)
+    box = scene["box"]
+    problem = _float_problem(box["hi"] - box["lo"], precision)
+    if problem:
+        raise SceneError(scene.source, "box", "hi", f"the box size (hi - lo) {problem}")
+
+
+def _check_derived(scene, precision):
+    if "particles" in scene.sections and scene["particles"].get("radius") is not None:
+        from .models.particles import check_particle_precision
+        check_particle_precision(scene, precision)
 
 
 def available_memory():

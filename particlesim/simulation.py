@@ -8,7 +8,8 @@
 This module keeps the names the package has always exported; the engine lives in
 :mod:`particlesim.engine`, the models in :mod:`particlesim.models`.
 """
-from .engine import Engine, EnergyWarning, SimulationError, TimeStepWarning, make_simulation  # noqa: F401
+from .engine import (Engine, EnergyBlowUp, EnergyWarning, SimulationError, TimeStepWarning,  # noqa: F401
+                     make_simulation)
 from .model_registry import MODELS, register_model  # noqa: F401
 from .models.particles import initial_particles  # noqa: F401
 

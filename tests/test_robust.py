@@ -15,7 +15,7 @@ from particlesim.cli import main
 from particlesim.grid import GridOverflow
 from particlesim.io import Trajectory
 from particlesim.scene import validate
-from particlesim.simulation import EnergyWarning
+from particlesim.simulation import EnergyBlowUp, EnergyWarning
 
 from test_dem import two_spheres
 
@@ -110,8 +110,16 @@ def test_unstable_step_warns_about_energy():
            "collisions": {"stiffness": 1e4, "damping": 0.0}}
     with pytest.warns(TimeStepWarning, match="t_c"):
         sim = Simulation(validate(raw, "<crystal>"))
+    # by default the blow-up stops the run, naming the steps and the fastest particle
+    with pytest.raises(EnergyBlowUp, match=r"no energy source.*fastest particle is id \d+ at speed"):
+        sim.step(40)
+    # opted out: a warning, and the run goes on
+    raw["scene"]["energy_check"] = "warn"
+    with pytest.warns(TimeStepWarning, match="t_c"):
+        sim = Simulation(validate(raw, "<crystal>"))
     with pytest.warns(EnergyWarning, match="no energy source"):
         sim.step(40)
+    del raw["scene"]["energy_check"]
     # the same crystal at a stable step does not warn
     raw["scene"]["dt"] = 0.001
     sim = Simulation(validate(raw, "<crystal>"))

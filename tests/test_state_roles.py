@@ -14,7 +14,7 @@ register_attribute("test_pred2", 2, "real", role="ghost")
 register_attribute("test_work4", 4, "real", role="scratch")
 register_attribute("test_work1", 1, np.int64, role="scratch")
 
-NAMES = ("pos", "vel", "vel_pred", "test_work4", "id", "test_pair2", "test_quad4", "test_tag4i",
+NAMES = ("pos", "vel", "test_work4", "id", "test_pair2", "test_quad4", "test_tag4i",
          "test_pred2", "radius", "test_work1")
 MOVED = tuple(a for a in NAMES if a not in ("test_work4", "test_work1"))
 
@@ -52,13 +52,12 @@ def _check(st, want, names):
 def test_roles_lists():
     st = ParticleState(get_backend("cpu"), np.float64, 4, NAMES)
     assert st.persistent_names == ("pos", "vel", "id", "test_pair2", "test_quad4", "test_tag4i", "radius")
-    assert st.travelling_names == ("pos", "vel", "vel_pred", "id", "test_pair2", "test_quad4", "test_tag4i",
+    assert st.travelling_names == ("pos", "vel", "id", "test_pair2", "test_quad4", "test_tag4i",
                                    "test_pred2", "radius")
     assert st.scratch_names == ("test_work4", "test_work1")
-    assert st.role("vel_pred") == "ghost" and st.role("test_work4") == "scratch" and st.role("pos") == "persistent"
+    assert st.role("test_pred2") == "ghost" and st.role("test_work4") == "scratch" and st.role("pos") == "persistent"
     for name in ("pos", "vel", "force", "radius", "inv_mass", "id"):
         assert ATTRIBUTES[name][2] == "persistent", name
-    assert ATTRIBUTES["vel_pred"][2] == "ghost"
 
 
 def test_register_attribute_rules():

@@ -20,6 +20,29 @@ them again. All particle elements of a group are written at every frame and shar
 single index across them. Quantities are in the simulation's own units; no ``unit``
 attributes are written (see :class:`TrajectoryWriter`).
 
+Kill-safe layout (see docs/reliability.md)
+------------------------------------------
+A frame that :meth:`TrajectoryWriter.write_frame` has returned from is never touched
+again by a later write, so a process killed at any moment (SIGKILL, power is another
+matter: nothing is fsynced per frame) leaves every completed frame readable:
+
+* per-particle ``value`` datasets have chunks of one frame, shape
+  (1, rows, *trail), with ``rows`` from the capacity (about ``_CHUNK_BYTES`` per
+  chunk, never from a frame's live count). Each chunk is written once, whole (and
+  compressed once, if compression is on); rows past a frame's live chunks are never
+  written and read as the fill value.
+* the small per-frame series (``step``, ``time``, ``box/edges``, observables) are
+  uncompressed, so a write stores only the frame's own bytes into its chunk; the
+  bytes of earlier frames are never rewritten.
+* the HDF5 chunk cache is off for writing, so data reach the file in program order,
+  and a frame is published in two flushes: values first, then ``time`` and ``step``
+  (whose fill values, ``STEP_FILL`` and NaN, mark a frame that was never finished).
+  A kill inside a frame leaves values one frame longer than ``step``; readers count
+  the complete frames only and appending drops the rest.
+* the file keeps the default (oldest) HDF5 format: the newer superblock records
+  "open for writing" and a killed writer's file then refuses to open (even
+  read-only) until ``h5clear`` is run; SWMR mode has the same superblock.
+
 The files open in MDAnalysis (fixed particle count only)::
 
     u = MDAnalysis.Universe.empty(n_atoms, trajectory=True)
@@ -29,23 +52,38 @@ This module depends on numpy, h5py and the standard library only.
 """
 import errno
 import os
+import re
+import tempfile
+import time as _time
+import warnings
 
 import h5py
 import numpy as np
 
-__all__ = ["H5MDError", "TrajectoryWriter", "Trajectory", "read_frame", "summarize"]
+__all__ = ["H5MDError", "H5MDRecoveryWarning", "TrajectoryWriter", "Trajectory",
+           "read_frame", "summarize", "bench_write"]
 
 H5MD_VERSION = np.array([1, 1])
 CREATOR = "particlesim"
 ID_FILL = -1
+# Fill value of ``step``: a slot that holds it was resized but never written, i.e. the
+# frame was interrupted. Far from any real step (steps count up from 0).
+STEP_FILL = np.iinfo(np.int64).min
 _BOUNDARY_KINDS = ("periodic", "reflect", "open")
 _VECTOR_FIELDS = ("position", "velocity")
 _RESERVED = frozenset(("box", "id", "position", "velocity", "step", "time"))
-# Aim for chunks of about this many bytes: big enough to compress well, small enough
-# that re-compressing the partly filled chunk at each per-frame flush stays cheap.
-_CHUNK_BYTES = 64 * 1024
-_MAX_CHUNK_FRAMES = 64
+# Bytes per chunk of a per-particle value (one frame, part of the particle axis): big
+# enough that a frame is a few large writes, small enough that a frame with few live
+# particles writes few bytes (unwritten chunks read as the fill value).
+_CHUNK_BYTES = 512 * 1024
+# Fewest rows per chunk, so that a writer opened with a tiny capacity that later grows
+# does not end up with thousands of chunks per frame.
+_MIN_CHUNK_ROWS = 1024
+# Frames per chunk of the per-frame scalar series (step, time, edges, observables):
+# uncompressed, so a frame writes only its own 8 bytes there; large, so the chunk
+# index (a B-tree) gains a node entry rarely.
 _SCALAR_CHUNK = 1024
+_GZIP_LEVEL = 1  # per-frame chunks are compressed once; level 1 keeps that cheap
 
 
 class H5MDError(Exception):
@@ -54,6 +92,12 @@ class H5MDError(Exception):
     The message names the file and the problem, e.g. ``"traj.h5: not an HDF5 file"``
     or ``"traj.h5: missing group 'particles/all/position'"``.
     """
+
+
+class H5MDRecoveryWarning(UserWarning):
+    """Issued when :class:`Trajectory` opens a file whose last frame(s) were not
+    completed (a killed or failed writer): the message names the file and how many
+    frames were kept and dropped (see :attr:`Trajectory.dropped_frames`)."""
 
 
 def _fill_for(dtype):
@@ -79,17 +123,37 @@ def _str_attr(value):
     return value.decode() if isinstance(value, bytes) else str(value)
 
 
+def _chunk_rows(capacity, row_bytes):
+    """Rows per chunk of a per-particle value of ``capacity`` rows of ``row_bytes``:
+    the capacity split into equal chunks of at most about ``_CHUNK_BYTES``."""
+    capacity = max(int(capacity), _MIN_CHUNK_ROWS)
+    n_chunks = -(-capacity * row_bytes // _CHUNK_BYTES)
+    return max(1, -(-capacity // max(n_chunks, 1)))
+
+
+def _errno_of(exc):
+    """The errno behind an HDF5/h5py error (h5py often leaves ``errno`` None but the
+    HDF5 message says e.g. ``errno = 28``), or None."""
+    for e in (exc, exc.__cause__, exc.__context__):
+        if isinstance(e, OSError) and e.errno:
+            return e.errno
+    m = re.search(r"errno\s*=\s*(\d+)", str(exc))
+    return int(m.group(1)) if m else None
+
 class TrajectoryWriter:
     """Write a particle trajectory, frame by frame, as an H5MD 1.1 file.
 
     Parameters
     ----------
     path : str or os.PathLike
-        File to write. Frames go to this path directly and the file is flushed after
-        every frame, so a run that is killed leaves every completed frame readable.
+        File to write. Frames go to this path directly, in the kill-safe layout of the
+        module docstring: a process killed (or a write that fails) at any moment leaves
+        every frame whose :meth:`write_frame` returned readable.
     n_capacity : int
         Particles per frame, the second axis of every ``value`` dataset (>= 1). Frames
-        with fewer live particles are padded; a frame with more grows the axis.
+        with fewer live particles are padded; a frame with more grows the axis. Chunk
+        shapes are sized from it, so pass the simulation's capacity (not the first
+        frame's count) when the count varies.
     box_lo, box_hi : array_like, shape (3,)
         Box corners, in length units. ``box/edges`` stores ``hi - lo`` (H5MD boxes
         start at the origin); ``lo`` is kept in the box attribute ``particlesim_lo``.
@@ -114,18 +178,25 @@ class TrajectoryWriter:
         Replace an existing file. Without it (and without ``append``) an existing
         file raises :class:`FileExistsError` and is left untouched.
     append : bool, default False
-        Continue an existing file written by this class after its last frame (for
-        restarts). Layout, dtype and fields are taken from the file; ``box_lo``,
-        ``box_hi`` and ``boundary`` may be omitted but must match if given. A missing
-        file is created as usual.
+        Continue an existing file written by this class after its last complete frame
+        (for restarts), also one left by a killed run: an interrupted last frame is
+        dropped. Layout, dtype and fields are taken from the file; ``box_lo``,
+        ``box_hi`` and ``boundary`` may be omitted but must match if given. A file
+        that HDF5 cannot reopen for writing in place is rewritten with its complete
+        frames (temporary file in the same directory, fsync, ``os.replace``). A
+        missing file is created as usual.
     truncate_after_step : int, optional
         With ``append``: first drop every frame (and observable sample) whose step is
         greater than this, e.g. frames written after the checkpoint a run restarts
         from.
     compression : str or None, default "gzip"
-        HDF5 filter for all datasets (``None`` for none).
+        HDF5 filter for the per-particle values (``None`` for none), applied to each
+        one-frame chunk once. The per-frame scalar series are never compressed.
+    compression_opts : optional
+        Filter option, e.g. the gzip level (default 1).
     chunk_frames : int, optional
-        Frames per chunk; by default chosen so that a chunk is about 64 KiB.
+        Accepted for compatibility; must be 1 if given (a chunk never holds two
+        frames, see the module docstring).
 
     Notes
     -----
@@ -136,13 +207,18 @@ class TrajectoryWriter:
 
     ``box/edges`` is a time-dependent element (``value`` of shape (frames, 3)) rather
     than a fixed (3,) dataset, because MDAnalysis reads ``box/edges/value[frame]``.
+
+    A write that fails (disk full, file-size limit, I/O error) raises one
+    :class:`OSError` with ``errno`` and ``filename`` set; the file is left as it was
+    before that frame (no further byte is written to it) and :meth:`close` after it
+    does not raise.
     """
 
     def __init__(self, path, *, n_capacity, box_lo=None, box_hi=None, boundary=None,
                  dtype=np.float32, group="all", author="particlesim user",
                  creator_version="0.1.0", fields=("position", "velocity"),
                  scene_text=None, overwrite=False, append=False, truncate_after_step=None,
-                 compression="gzip", chunk_frames=None):
+                 compression="gzip", compression_opts=None, chunk_frames=None):
         self.path = os.fspath(path)
         if overwrite and append:
             raise ValueError("overwrite and append are mutually exclusive")
@@ -151,15 +227,21 @@ class TrajectoryWriter:
         n_capacity = int(n_capacity)
         if n_capacity < 1:
             raise ValueError(f"n_capacity must be >= 1, got {n_capacity}")
-        if chunk_frames is not None and int(chunk_frames) < 1:
-            raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+        if chunk_frames is not None and int(chunk_frames) != 1:
+            raise ValueError(f"chunk_frames must be 1 (one frame per chunk), got "
+                             f"{chunk_frames}")
         self._group_name = str(group)
         self._compression = compression
-        self._chunk_frames = None if chunk_frames is None else int(chunk_frames)
+        if compression_opts is None and compression == "gzip":
+            compression_opts = _GZIP_LEVEL
+        self._compression_opts = compression_opts
         self._file = None
+        self._failed = None  # the OSError of a failed write; the file is frozen then
         # name -> value dataset of every per-particle element except the box
         self._elements = {}
         self._observables = {}
+        #: set by an append that had to rewrite the file (see ``append``)
+        self.rewritten = False
         exists = os.path.exists(self.path)
         if exists and not (overwrite or append):
             raise FileExistsError(
@@ -176,6 +258,12 @@ class TrajectoryWriter:
                          creator_version, fields, scene_text, overwrite)
 
     # -- opening ------------------------------------------------------------------
+
+    def _h5file(self, mode, path=None):
+        # No chunk cache: every chunk goes to the file when it is written, in program
+        # order, instead of at some later flush or eviction (see the module docstring).
+        # Default (oldest) file format: see the module docstring for why not 'latest'.
+        return h5py.File(self.path if path is None else path, mode, rdcc_nbytes=0)
 
     @staticmethod
     def _check_box(box_lo, box_hi, boundary):
@@ -201,7 +289,7 @@ class TrajectoryWriter:
             raise ValueError(f"fields must contain 'position' and only {_VECTOR_FIELDS}, "
                              f"got {fields!r}")
         # 'w-' refuses to clobber a file created since the exists() check above.
-        self._file = f = h5py.File(self.path, "w" if overwrite else "w-")
+        self._file = f = self._h5file("w" if overwrite else "w-")
         try:
             h5 = f.create_group("h5md")
             h5.attrs["version"] = H5MD_VERSION
@@ -233,10 +321,11 @@ class TrajectoryWriter:
             f.flush()
         except BaseException:
             f.close()
+            self._file = None
             raise
 
     def _open_append(self, n_capacity, box_lo, box_hi, boundary, scene_text, truncate):
-        traj = Trajectory(self.path, group=self._group_name)  # validates the layout
+        traj = Trajectory(self.path, group=self._group_name)  # validates, recovers
         try:
             if traj.creator_name != CREATOR or "id" not in traj.field_names:
                 raise H5MDError(f"{self.path}: not written by particlesim "
@@ -244,11 +333,13 @@ class TrajectoryWriter:
             n_keep = traj.n_frames
             if truncate is not None:
                 n_keep = int(np.searchsorted(traj.steps, int(truncate), side="right"))
+            last_step = int(traj.steps[n_keep - 1]) if n_keep else None
             obs_keep = {}
             for name in traj.observable_names:
+                # samples after the last kept frame belong to dropped frames
                 steps = traj.observable(name)[0]
-                obs_keep[name] = (len(steps) if truncate is None else
-                                  int(np.searchsorted(steps, int(truncate), side="right")))
+                obs_keep[name] = (0 if last_step is None else
+                                  int(np.searchsorted(steps, last_step, side="right")))
             stored = (traj.box_lo, traj.box_hi, traj.boundary_kinds)
         finally:
             traj.close()
@@ -262,37 +353,62 @@ class TrajectoryWriter:
                 raise ValueError(f"{self.path}: box {lo}..{hi} {kinds} does not match the "
                                  f"file's {stored[0]}..{stored[1]} {stored[2]}")
         self._lo, self._edges = stored[0], stored[1] - stored[0]
-
-        self._file = f = h5py.File(self.path, "r+")
         try:
-            grp = f[f"particles/{self._group_name}"]
-            self._step = grp["position/step"]
-            self._time = grp["position/time"]
-            self._edges_ds = grp["box/edges/value"]
-            for name, item in grp.items():
-                if name != "box" and isinstance(item, h5py.Group) and "value" in item:
-                    self._elements[name] = item["value"]
-            if "observables" in f:
-                for name, item in f["observables"].items():
-                    self._observables[name] = (item["step"], item["time"], item["value"])
-            # Drop frames past the restart point, and any half-written frame that a
-            # killed run left behind (values are resized before step is).
-            for ds in [self._step, self._time, self._edges_ds, *self._elements.values()]:
-                ds.resize(n_keep, axis=0)
-            for name, dsets in self._observables.items():
-                for ds in dsets:
-                    ds.resize(obs_keep[name], axis=0)
-            self._n_frames = n_keep
-            self._last_step = int(self._step[n_keep - 1]) if n_keep else None
-            self._capacity = self._elements["position"].shape[1]
+            if not _closed_cleanly(self.path):
+                # A killed writer's superblock may record an end of file short of the
+                # chunks it wrote last; HDF5 would hand that space out again and write
+                # over them (seen as 'addr overflow' errors). Continue a copy instead.
+                raise OSError(errno.EIO, "file was not closed cleanly", self.path)
+            self._reopen(n_keep, obs_keep)
+        except (OSError, KeyError, ValueError, RuntimeError) as e:
+            # HDF5 cannot continue it in place (damaged metadata past the kept frames):
+            # rewrite the kept frames, then continue the copy.
+            if self._file is not None:
+                try:
+                    self._file.close()
+                except Exception:
+                    pass
+                self._file = None
+            self._elements, self._observables = {}, {}
+            _rewrite_kept(self.path, self._group_name, n_keep, obs_keep, cause=e)
+            self.rewritten = True
+            self._reopen(n_keep, obs_keep)
+        try:
             if n_capacity > self._capacity:
                 self._grow(n_capacity)
             if scene_text is not None:
                 self._set_scene(scene_text)
-            f.flush()
+            self._file.flush()
         except BaseException:
-            f.close()
+            self._file.close()
+            self._file = None
             raise
+
+    def _reopen(self, n_keep, obs_keep):
+        self._file = f = self._h5file("r+")
+        grp = f[f"particles/{self._group_name}"]
+        self._step = grp["position/step"]
+        self._time = grp["position/time"]
+        self._edges_ds = grp["box/edges/value"]
+        for name, item in grp.items():
+            if name != "box" and isinstance(item, h5py.Group) and "value" in item:
+                self._elements[name] = item["value"]
+        if "observables" in f:
+            for name, item in f["observables"].items():
+                self._observables[name] = (item["step"], item["time"], item["value"])
+        # Drop frames past the restart point and a half-written frame that a killed
+        # run left behind. Values first, step last, as write_frame publishes them.
+        for ds in [*self._elements.values(), self._edges_ds, self._time, self._step]:
+            if ds.shape[0] != n_keep:
+                ds.resize(n_keep, axis=0)
+        for name, dsets in self._observables.items():
+            for ds in reversed(dsets):
+                if ds.shape[0] != obs_keep.get(name, 0):
+                    ds.resize(obs_keep.get(name, 0), axis=0)
+        self._n_frames = n_keep
+        self._last_step = int(self._step[n_keep - 1]) if n_keep else None
+        self._capacity = self._elements["position"].shape[1]
+        f.flush()
 
     def _set_scene(self, text):
         params = self._file.require_group("parameters/particlesim")
@@ -305,35 +421,41 @@ class TrajectoryWriter:
     def _filters(self):
         if self._compression is None:
             return {}
-        return {"compression": self._compression, "shuffle": True}
+        out = {"compression": self._compression, "shuffle": True}
+        if self._compression_opts is not None:
+            out["compression_opts"] = self._compression_opts
+        return out
 
-    def _scalar_args(self, dtype):
-        return dict(shape=(0,), maxshape=(None,), dtype=dtype,
-                    chunks=(_SCALAR_CHUNK,), **self._filters())
+    @staticmethod
+    def _scalar_args(dtype, trail=()):
+        dtype = np.dtype(dtype)
+        fill = STEP_FILL if dtype.kind == "i" else _fill_for(dtype)
+        return dict(shape=(0,) + tuple(trail), maxshape=(None,) + tuple(trail),
+                    dtype=dtype, chunks=(_SCALAR_CHUNK,) + tuple(trail), fillvalue=fill)
 
     def _new_element(self, parent, name, dtype, trail, per_particle=True):
         """Create ``parent/name/{step,time,value}`` with ``n_frames`` fill-valued frames.
 
         ``value`` has shape (frames, capacity, *trail) (or (frames, *trail) when not
         ``per_particle``), is resizable along the frame and particle axes, and links
-        ``step``/``time`` to the shared datasets so that frames stay aligned.
+        ``step``/``time`` to the shared datasets so that frames stay aligned. Chunks
+        are (1, rows, *trail), rows from the capacity (see ``_chunk_rows``); a
+        non-per-particle element is a scalar series (uncompressed, ``_SCALAR_CHUNK``).
         """
         dtype = np.dtype(dtype)
-        inner = ((self._capacity,) if per_particle else ()) + tuple(trail)
-        row_bytes = dtype.itemsize * int(np.prod(trail, dtype=np.int64))
-        frame_bytes = row_bytes * (self._capacity if per_particle else 1)
-        cf = self._chunk_frames or int(np.clip(_CHUNK_BYTES // frame_bytes, 1,
-                                               _MAX_CHUNK_FRAMES))
-        if per_particle:
-            rows = int(min(self._capacity, max(1, _CHUNK_BYTES // (cf * row_bytes))))
-            chunks = (cf, rows) + tuple(trail)
-        else:
-            chunks = (cf,) + tuple(trail)
         el = parent.require_group(name)  # position already holds the shared step/time
-        value = el.create_dataset(
-            "value", shape=(self._n_frames,) + inner,
-            maxshape=(None,) * (2 if per_particle else 1) + tuple(trail),
-            dtype=dtype, chunks=chunks, fillvalue=_fill_for(dtype), **self._filters())
+        if per_particle:
+            row_bytes = dtype.itemsize * int(np.prod(trail, dtype=np.int64))
+            rows = _chunk_rows(self._capacity, row_bytes)
+            value = el.create_dataset(
+                "value", shape=(self._n_frames, self._capacity) + tuple(trail),
+                maxshape=(None, None) + tuple(trail), dtype=dtype,
+                chunks=(1, rows) + tuple(trail), fillvalue=_fill_for(dtype),
+                **self._filters())
+        else:
+            args = self._scalar_args(dtype, trail)
+            args["shape"] = (self._n_frames,) + tuple(trail)
+            value = el.create_dataset("value", **args)
         if "step" not in el:
             el["step"] = self._step  # hard links
             el["time"] = self._time
@@ -396,7 +518,19 @@ class TrajectoryWriter:
             ``"orientation"``, written as ``particles/<group>/<name>`` and padded like
             position. The dtype and k of the first occurrence are kept; frames
             without an element read as its fill value.
+
+        Raises
+        ------
+        ValueError
+            For invalid arguments (nothing is written then).
+        OSError
+            If the file cannot be written (``errno`` e.g. ENOSPC or EFBIG,
+            ``filename`` the trajectory). The file keeps every earlier frame and the
+            writer is unusable afterwards (:meth:`close` is still safe).
         """
+        if self._failed is not None:
+            raise OSError(self._failed.errno, f"writer failed earlier: "
+                          f"{self._failed.strerror}", self.path)
         if self._file is None:
             raise ValueError(f"{self.path}: writer is closed")
         step, time = int(step), float(time)
@@ -442,33 +576,57 @@ class TrajectoryWriter:
             if not name or "/" in name:
                 raise ValueError(f"invalid observable name {name!r}")
             obs[name] = float(v)
+        try:
+            self._write(step, time, n, data, new_extra, obs)
+        except OSError as e:
+            raise self._fail(e, step) from None
 
-        # Everything is validated: write. Values first and step last, so that a run
-        # killed mid-frame leaves a step array that counts only complete frames.
-        if n > self._capacity:
-            self._grow(n)
-        grp = self._file[f"particles/{self._group_name}"]
-        for name, arr in new_extra.items():
-            self._elements[name] = self._new_element(grp, name, arr.dtype, arr.shape[1:])
+    def _write(self, step, time, n, data, new_extra, obs):
+        f = self._file
+        # Structure changes (rare) are flushed on their own, before any frame data.
+        if n > self._capacity or new_extra or any(o not in self._observables for o in obs):
+            if n > self._capacity:
+                self._grow(n)
+            grp = f[f"particles/{self._group_name}"]
+            for name, arr in new_extra.items():
+                self._elements[name] = self._new_element(grp, name, arr.dtype,
+                                                         arr.shape[1:])
+            for name in obs:
+                if name not in self._observables:
+                    og = f.require_group("observables").create_group(name)
+                    self._observables[name] = (
+                        og.create_dataset("step", **self._scalar_args(np.int64)),
+                        og.create_dataset("time", **self._scalar_args(np.float64)),
+                        og.create_dataset("value", **self._scalar_args(np.float64)))
+            f.flush()
         k = self._n_frames
+        # Phase 1: the values. Only the chunks that hold live rows are written, each
+        # whole and once; the others stay unallocated and read as the fill value.
         for name, ds in self._elements.items():
-            # Write whole padded rows: after a truncating append, resized frames may
-            # otherwise keep stale contents.
-            row = np.full(ds.shape[1:], _fill_for(ds.dtype), dtype=ds.dtype)
-            if name in data:
-                row[:n] = data[name]
-            ds.resize(k + 1, axis=0)
-            ds[k] = row
-        self._edges_ds.resize(k + 1, axis=0)
+            if ds.shape[0] != k + 1:
+                ds.resize(k + 1, axis=0)
+            arr = data.get(name)
+            if arr is None or n == 0:
+                continue
+            rows = ds.chunks[1]
+            m = min(ds.shape[1], -(-n // rows) * rows)
+            block = np.full((m,) + ds.shape[2:], _fill_for(ds.dtype), dtype=ds.dtype)
+            block[:n] = arr
+            ds[k, :m] = block
+        if self._edges_ds.shape[0] != k + 1:
+            self._edges_ds.resize(k + 1, axis=0)
         self._edges_ds[k] = self._edges
         for name, value in obs.items():
-            if name not in self._observables:
-                og = self._file.require_group("observables").create_group(name)
-                self._observables[name] = (
-                    og.create_dataset("step", **self._scalar_args(np.int64)),
-                    og.create_dataset("time", **self._scalar_args(np.float64)),
-                    og.create_dataset("value", **self._scalar_args(np.float64)))
-            for ds, v in zip(reversed(self._observables[name]), (value, time, step)):
+            ds = self._observables[name][2]
+            j = ds.shape[0]
+            ds.resize(j + 1, axis=0)
+            ds[j] = value
+        f.flush()
+        # Phase 2: publish the frame. step goes last: its length (and the fill value in
+        # an unwritten slot) is what readers count complete frames by.
+        for name in obs:
+            for ds, v in ((self._observables[name][1], time),
+                          (self._observables[name][0], step)):
                 j = ds.shape[0]
                 ds.resize(j + 1, axis=0)
                 ds[j] = v
@@ -476,17 +634,64 @@ class TrajectoryWriter:
         self._time[k] = time
         self._step.resize(k + 1, axis=0)
         self._step[k] = step
+        f.flush()
         self._n_frames = k + 1
         self._last_step = step
-        self._file.flush()
+
+    def _fail(self, exc, step):
+        """Freeze the file after a failed write and return the OSError to raise.
+
+        HDF5 would otherwise flush its half-updated metadata at close (again into a
+        full disk or past a size limit) and could tear what the last good flush left.
+        Pointing HDF5's descriptor at a read-only one of the same file makes every
+        later write fail, so the file stays as it was when the write failed, which
+        the layout makes equivalent to a kill at that moment.
+        """
+        code = _errno_of(exc) or errno.EIO
+        err = OSError(code, f"cannot write trajectory frame {self._n_frames} (step "
+                      f"{step}): {os.strerror(code)} ({exc})", self.path)
+        self._failed = err
+        self._abandon()
+        return err
+
+    def _abandon(self):
+        f, self._file = self._file, None
+        if f is None:
+            return
+        try:
+            fd = f.id.get_vfd_handle()
+            ro = os.open(self.path, os.O_RDONLY)
+            try:
+                os.dup2(ro, fd)
+            finally:
+                os.close(ro)
+        except Exception:
+            pass  # not the sec2 driver, or the file is gone: nothing left to protect
+        try:
+            f.close()
+        except Exception:
+            pass  # the flush at close fails by design
 
     def close(self):
-        """Flush and close the file (idempotent)."""
-        if self._file is not None:
-            try:
-                self._file.close()
-            finally:
-                self._file = None
+        """Flush and close the file (idempotent; silent after a failed write)."""
+        if self._file is None:
+            return
+        try:
+            if self._failed is None:
+                # An interrupted write_frame (e.g. KeyboardInterrupt) left values one
+                # frame longer than step; trim so that other readers see whole frames.
+                for ds in [*self._elements.values(), self._edges_ds]:
+                    if ds.shape[0] > self._n_frames:
+                        ds.resize(self._n_frames, axis=0)
+            self._file.close()
+        except OSError as e:
+            self._failed = self._failed or OSError(_errno_of(e) or errno.EIO,
+                                                   f"cannot close trajectory ({e})",
+                                                   self.path)
+            self._abandon()
+            raise self._failed from None
+        finally:
+            self._file = None
 
     def __enter__(self):
         return self
@@ -495,6 +700,136 @@ class TrajectoryWriter:
         self.close()
         return False
 
+
+def _closed_cleanly(path):
+    """True if HDF5 file ``path`` ends where its superblock says (HDF5 truncates the
+    file to that end-of-allocation address on close; a killed writer leaves the
+    recorded address stale). Superblock versions 0-3; False if it cannot tell."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(64)
+        size = os.path.getsize(path)
+    except OSError:
+        return False
+    if head[:8] != b"\x89HDF\r\n\x1a\n":
+        return False  # a user block or not HDF5: do not guess
+    version = head[8]
+    if version in (0, 1):
+        width = head[13]
+        at = 24 + (4 if version == 1 else 0) + 2 * width
+    elif version in (2, 3):
+        width = head[9]
+        at = 12 + 2 * width
+    else:
+        return False
+    eoa = int.from_bytes(head[at:at + width], "little")
+    return eoa == size
+
+
+def _rewrite_kept(path, group, n_keep, obs_keep, cause=None):
+    """Rewrite trajectory ``path`` with its first ``n_keep`` frames (and the first
+    ``obs_keep[name]`` samples of each observable) atomically: a temporary file in the
+    same directory, fsync, ``os.replace``, fsync of the directory.
+
+    Used by ``append`` when HDF5 cannot reopen ``path`` for writing in place.
+    """
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".",
+                               suffix=".rewrite", dir=folder)
+    os.close(fd)
+    try:
+        with h5py.File(path, "r") as src, h5py.File(tmp, "w") as dst:
+            _copy_group(src, dst, group, n_keep, obs_keep)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException as e:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        if isinstance(e, (OSError, KeyError, ValueError, RuntimeError)):
+            raise H5MDError(f"{path}: cannot continue the file in place ({cause}) nor "
+                            f"rewrite its {n_keep} complete frames ({e})") from e
+        raise
+    try:
+        dfd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass
+
+
+def _copy_attrs(src, dst):
+    for key, value in src.attrs.items():
+        dst.attrs[key] = value
+
+
+def _copy_group(src, dst, group, n_keep, obs_keep):
+    """Copy a particlesim trajectory from h5py file ``src`` into ``dst``, cutting every
+    frame series after ``n_keep`` frames (observables after ``obs_keep[name]``)."""
+    def series(s, d, name, n):
+        kw = dict(shape=(n,) + s.shape[1:], maxshape=s.maxshape, dtype=s.dtype,
+                  chunks=s.chunks, fillvalue=s.fillvalue, compression=s.compression,
+                  compression_opts=s.compression_opts, shuffle=s.shuffle)
+        out = d.create_dataset(name, **kw)
+        for k in range(n):  # frame by frame: memory stays one frame
+            out[k] = s[k]
+        _copy_attrs(s, out)
+        return out
+
+    def plain(s, d):
+        for name, item in s.items():
+            if isinstance(item, h5py.Group):
+                g = d.create_group(name)
+                _copy_attrs(item, g)
+                plain(item, g)
+            else:
+                d.create_dataset(name, data=item[()], dtype=item.dtype)
+                _copy_attrs(item, d[name])
+
+    _copy_attrs(src, dst)
+    for top, item in src.items():
+        if top == "particles":
+            continue
+        if top == "observables":
+            og = dst.create_group(top)
+            _copy_attrs(item, og)
+            for name, obs in item.items():
+                g = og.create_group(name)
+                _copy_attrs(obs, g)
+                for part in ("value", "time", "step"):
+                    series(obs[part], g, part, obs_keep.get(name, 0))
+            continue
+        g = dst.create_group(top)
+        _copy_attrs(item, g)
+        plain(item, g)
+    sp = src["particles"]
+    dp = dst.create_group("particles")
+    _copy_attrs(sp, dp)
+    sg, dg = sp[group], dp.create_group(group)
+    _copy_attrs(sg, dg)
+    pos = dg.create_group("position")
+    _copy_attrs(sg["position"], pos)
+    step = series(sg["position/step"], pos, "step", n_keep)
+    tim = series(sg["position/time"], pos, "time", n_keep)
+    for name, el in sg.items():
+        if name == "box":
+            box = dg.create_group("box")
+            _copy_attrs(el, box)
+            edges = box.create_group("edges")
+            _copy_attrs(el["edges"], edges)
+            series(el["edges/value"], edges, "value", n_keep)
+            edges["step"], edges["time"] = step, tim
+            continue
+        d = pos if name == "position" else dg.create_group(name)
+        if name != "position":
+            _copy_attrs(el, d)
+        series(el["value"], d, "value", n_keep)
+        if name != "position":
+            d["step"], d["time"] = step, tim
 
 class Trajectory:
     """Read-only view of an H5MD trajectory (written by particlesim or another H5MD writer).
@@ -511,11 +846,20 @@ class Trajectory:
         If the file is missing, is not HDF5, or lacks the ``h5md`` group, a particles
         group, its ``box`` or its ``position`` element.
 
+    Warns
+    -----
+    H5MDRecoveryWarning
+        If the file ends in frames that a killed or failed writer did not complete;
+        they are left out (:attr:`n_frames` counts the complete ones).
+
     Attributes
     ----------
     path : str
     group : str
         Name of the particles group read.
+    dropped_frames : int
+        Incomplete trailing frames left out (0 for a cleanly written file); see also
+        :attr:`recovered`.
     creator_name, creator_version : str or None
         From ``h5md/creator``.
     """
@@ -572,14 +916,41 @@ class Trajectory:
         try:
             self._steps = self._series(pos, "step")
             self._times = self._series(pos, "time")
-            # The shortest of these counts the complete frames (see write_frame).
-            self._n = min(len(self._steps), len(self._times), pos["value"].shape[0])
-            self._steps, self._times = self._steps[:self._n], self._times[:self._n]
+            # The shortest of these counts the complete frames (see write_frame), and
+            # a step slot still holding the fill value was never written.
+            longest = max(len(self._steps), len(self._times), pos["value"].shape[0])
+            n = min(len(self._steps), len(self._times), pos["value"].shape[0])
+            n = min(n, _complete_prefix(self._steps, self._times))
+            n = self._last_readable(pos["value"], n)
+            self._n = n
+            self._steps, self._times = self._steps[:n], self._times[:n]
             self._read_box()
         except (OSError, KeyError, ValueError, TypeError) as e:
             raise H5MDError(f"{self.path}: unreadable trajectory data ({e})") from e
+        #: frames present in the file but not complete (an interrupted write), not read
+        self.dropped_frames = longest - self._n
+        if self.dropped_frames:
+            warnings.warn(f"{self.path}: the last write was interrupted: kept "
+                          f"{self._n} complete frame(s), dropped {self.dropped_frames}",
+                          H5MDRecoveryWarning, stacklevel=3)
         # Elements sampled at other steps than position map frames by step number.
         self._frame_map = {}
+
+    def _last_readable(self, value, n):
+        """``n``, or fewer if the last frames' ``value`` rows cannot be read (HDF5
+        metadata of the frames being written when a writer died)."""
+        while n > 0:
+            try:
+                value[n - 1]
+                return n
+            except (OSError, ValueError, RuntimeError):
+                n -= 1
+        return n
+
+    @property
+    def recovered(self):
+        """True if the file ended in an interrupted frame that was left out."""
+        return self.dropped_frames > 0
 
     @staticmethod
     def _series(element, name, n=None):
@@ -760,7 +1131,7 @@ class Trajectory:
             times = self._series(obs, "time", len(values))
         except OSError as e:
             raise H5MDError(f"{self.path}: cannot read observable {name!r} ({e})") from e
-        m = min(len(steps), len(times), len(values))
+        m = min(len(steps), len(times), len(values), _complete_prefix(steps, times))
         return steps[:m], times[:m], values[:m]
 
     def close(self):
@@ -773,6 +1144,14 @@ class Trajectory:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+def _complete_prefix(steps, times):
+    """Number of leading samples whose step and time were written (not fill values)."""
+    m = min(len(steps), len(times))
+    bad = (np.asarray(steps[:m]) == STEP_FILL) | np.isnan(np.asarray(times[:m],
+                                                                      dtype=np.float64))
+    return int(np.argmax(bad)) if bad.any() else m
 
 
 def read_frame(path, k=-1, fields=None):
@@ -825,3 +1204,69 @@ def summarize(path):
         lines.append(f"scene: {len(scene.splitlines())} lines of TOML" if scene
                      else "scene: none")
     return "\n".join(lines)
+
+
+def bench_write(n=65536, frames=20, *, varying=False, compression="gzip", path=None,
+                writer_cls=None, seed=0):
+    """Time :meth:`TrajectoryWriter.write_frame` and report the write rate.
+
+    Parameters
+    ----------
+    n : int
+        Particle capacity (and, unless ``varying``, the live count of every frame).
+    frames : int
+        Frames to write.
+    varying : bool
+        Fountain-like: the writer is opened with ``n_capacity=1`` (as a run that
+        starts empty does) and the live count rises linearly from 0 to ``n`` over the
+        frames, with colour (n, 3) float32 and alpha (n,) float32 extras.
+    compression : str or None
+        Passed to the writer.
+    path : str, optional
+        File to write (replaced); default a temporary file, removed afterwards.
+    writer_cls : class, optional
+        Writer to time (default :class:`TrajectoryWriter`; e.g. an older version's).
+
+    Returns
+    -------
+    dict
+        ``frames``, ``seconds`` (write_frame and close), ``payload_mb`` (live bytes
+        given: float32 position and velocity, int64 id, extras; 1 MB = 1e6 bytes),
+        ``mb_per_s`` (payload_mb / seconds), ``file_mb`` (size on disk).
+    """
+    writer_cls = writer_cls or TrajectoryWriter
+    rng = np.random.default_rng(seed)
+    pos = rng.random((n, 3), dtype=np.float32)
+    vel = rng.standard_normal((n, 3), dtype=np.float32)
+    ids = np.arange(n, dtype=np.int64)
+    color = rng.random((n, 3), dtype=np.float32)
+    alpha = rng.random(n, dtype=np.float32)
+    own = path is None
+    if own:
+        fd, path = tempfile.mkstemp(suffix=".h5")
+        os.close(fd)
+    if os.path.exists(path):
+        os.unlink(path)
+    payload = 0
+    try:
+        t0 = _time.perf_counter()
+        w = writer_cls(path, n_capacity=1 if varying else n, box_lo=[0, 0, 0],
+                       box_hi=[1, 1, 1], boundary=["periodic"] * 3,
+                       compression=compression)
+        for k in range(frames):
+            m = int(round(n * k / max(frames - 1, 1))) if varying else n
+            extra = {"color": color[:m], "alpha": alpha[:m]} if varying else None
+            # a moving system: positions change every frame (compression sees new data)
+            pos += np.float32(1e-3)
+            w.write_frame(k, 0.01 * k, position=pos, velocity=vel, ids=ids, count=m,
+                          observables={"kinetic_energy": 1.0, "particle_count": m},
+                          extra=extra)
+            payload += m * (12 + 12 + 8 + (16 if varying else 0))
+        w.close()
+        seconds = _time.perf_counter() - t0
+        size = os.path.getsize(path)
+    finally:
+        if own and os.path.exists(path):
+            os.unlink(path)
+    return {"frames": frames, "seconds": seconds, "payload_mb": payload / 1e6,
+            "mb_per_s": payload / 1e6 / seconds, "file_mb": size / 1e6}

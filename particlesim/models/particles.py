@@ -63,6 +63,76 @@ def check_particles(sc):
         raise SceneError(src, "particles", "count", f"{p['count']} particles need about "
                                                     f"{need / 2**30:.1f} GiB, more than the "
                                                     f"{avail / 2**30:.1f} GiB available")
+    if p["init"] != "explicit":
+        _check_start_region(sc)
+
+
+def _start_region(p, box):
+    r = p["radius"]
+    lo = p["region_lo"] if p["region_lo"] is not None else box["lo"] + r
+    hi = p["region_hi"] if p["region_hi"] is not None else box["hi"] - r
+    return np.asarray(lo, float), np.asarray(hi, float)
+
+
+def lattice_extent(n):
+    """Sites along x, y, z that ``initial_particles``' lattice of ``n`` occupies (a cube of side
+    ceil(n^(1/3)), x fastest, the last layer partly filled)."""
+    side = int(math.ceil(round(n ** (1 / 3), 9)))
+    return np.array([min(n, side), min(side, -(-n // side)), (n - 1) // (side * side) + 1])
+
+
+def _check_start_region(sc):
+    """Lattice and random starts must lie inside the box: a sphere placed outside a reflecting
+    wall is clamped onto it, on top of its neighbours, and the first contact step explodes."""
+    src, p, box = sc.source, sc["particles"], sc["box"]
+    closed = np.array([b != "open" for b in box["boundary"]])
+    lo, hi = _start_region(p, box)
+    eps = 1e-9 * (box["hi"] - box["lo"])
+    for key, v, bad in (("region_lo", p["region_lo"], lambda v: v < box["lo"] - eps),
+                        ("region_hi", p["region_hi"], lambda v: v > box["hi"] + eps)):
+        if v is not None and np.any(bad(v) & closed):
+            raise SceneError(src, "particles", key, f"{v.tolist()} lies outside the box "
+                                                    f"(lo={box['lo'].tolist()}, hi={box['hi'].tolist()})")
+    if np.any(hi < lo):
+        key = "region_hi" if p["region_hi"] is not None else "region_lo"
+        if p["region_lo"] is None and p["region_hi"] is None:
+            return  # the radius does not fit the box: check_radius_fits names it
+        raise SceneError(src, "particles", key, f"the start region is inverted (region_lo={lo.tolist()}, "
+                                                f"region_hi={hi.tolist()}): region_hi must be >= region_lo")
+    if p["init"] != "lattice":
+        return
+    n = p["count"]
+    spacing = p["spacing"] if p["spacing"] is not None else 2 * p["radius"]
+    need = lattice_extent(n)
+    if p["region_hi"] is None:
+        # a periodic axis has no wall to keep r from: the lattice may run up to the period
+        periodic = np.array([b == "periodic" for b in box["boundary"]])
+        hi = np.where(periodic, box["hi"], hi)
+    # sites at lo + spacing * i <= hi; the tolerance keeps a lattice that fills the region exactly
+    fit = np.floor(np.minimum((hi - lo) / spacing, 2.0 ** 40) * (1 + 1e-9) + 1e-9).astype(np.int64) + 1
+    if np.any((need > fit) & closed):
+        have = "x".join(str(int(x)) for x in fit)
+        raise SceneError(src, "particles", "count",
+                         f"{n} lattice sites ({need[0]}x{need[1]}x{need[2]} at spacing {spacing:g}) do not fit "
+                         f"the start region {lo.tolist()}..{hi.tolist()}, which holds {have} = "
+                         f"{int(np.prod(fit))} sites; lower count or spacing, or enlarge the box")
+
+
+def check_particle_precision(sc, precision):
+    """The mass (given or from the density) and the contact distance must be normal numbers of
+    the run's float type: one that underflows makes 1/m or d^2 infinite and the run NaN."""
+    from ..scene import _float_problem
+    p = sc["particles"]
+    r = p["radius"]
+    if p.get("mass") is None:
+        density = p.get("density") if p.get("density") is not None else 1.0
+        problem = _float_problem(density * 4.0 / 3.0 * math.pi * r ** 3, precision)
+        if problem:
+            raise SceneError(sc.source, "particles", "density" if p.get("density") is not None else "radius",
+                             f"the mass density * 4/3 pi r^3 = {problem}")
+    problem = _float_problem((2 * r) ** 2, precision)
+    if problem:
+        raise SceneError(sc.source, "particles", "radius", f"the squared contact distance (2r)^2 = {problem}")
 
 
 def check_radius_fits(sc):

@@ -26,7 +26,7 @@ import os
 
 import numpy as np
 
-from ..checkpoint import CheckpointError, apply_grid_state, grid_state, read, scene_of, write
+from ..checkpoint import CheckpointError, apply_grid_state, check_state, grid_state, read, scene_of, write
 from ..state import ATTRIBUTES
 from .decomposition import uniform_bounds
 
@@ -163,14 +163,9 @@ def load(path, backend="cpu", comm=None, **kw):
 def _check_root(par, c):
     """Rank 0: the file's particles fit this run (every attribute, consistent sizes)."""
     path, st, n = c["path"], par.sim.state, c["n"]
-    missing = set(st.persistent_names) - set(c["state"])
-    if missing:
-        return f"{path}: state lacks attributes {sorted(missing)}"
-    for name in st.persistent_names:
-        a = c["state"][name]
-        want = (n, _per(name)) if _per(name) > 1 else (n,)
-        if a.shape != want:
-            return f"{path}: corrupt checkpoint: state/{name} has shape {a.shape}, expected {want}"
+    err = check_state(path, c["state"], st.persistent_names, n)   # the serial resume's checks
+    if err:
+        return err
     m = c["mpi"]
     if m is not None:
         counts, rows = np.asarray(m["counts"]), np.asarray(m["rows"])

@@ -427,11 +427,13 @@ class MPISimulation:
         return open_trajectory(self.sim, path, total, overwrite=overwrite)
 
     def write_frame(self, writer):
-        """Gather every attribute to rank 0 (sorted by id) and let the model write its serial frame."""
+        """Gather every attribute to rank 0 (sorted by id) and let the model write its serial frame
+        (after the collective NaN/Inf check: no rank writes or gathers a non-finite frame)."""
+        self.sim.check_finite()
         full = self.gather()
         self._sum_last()
         if self.rank == 0:
-            self._on_full_state(full, lambda: self.sim.write_frame(writer))
+            self._on_full_state(full, lambda: self.sim._write_frame(writer))
 
     def run(self, steps, writer=None, every=None, progress=None):
         """As :meth:`Simulation.run`, across the ranks (only rank 0 reports progress).

@@ -180,8 +180,8 @@ class DEMModel(Engine):
                           TimeStepWarning, stacklevel=3)
 
     def _instability_hint(self):
-        return (f"(dt/t_c = {self.dt_over_tc():.3g}); the time step is probably unstable "
-                "(try --substeps auto)")
+        return (f"dt/t_c = {self.dt_over_tc():.3g}: the time step is probably unstable; "
+                "try --substeps auto")
 
     # -- the step ------------------------------------------------------------------------------
     def _grid_arrays(self, vel="vel"):

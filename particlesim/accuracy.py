@@ -65,7 +65,13 @@ def time_step(scene):
     if not math.isfinite(tc):
         raise SceneError(scene.source, "scene", "target_dt_over_tc",
                          "the contact is over-damped (no finite contact time); set dt instead")
-    return float(target) * tc
+    dt = float(target) * tc
+    if "dt" in scene.given.get("scene", ()):
+        # both given (a --set scene.dt=... on a scene with a target): say which one wins
+        import warnings
+        warnings.warn(f"{scene.source}: [scene] dt = {s['dt']:g} is not used: target_dt_over_tc = {target:g} "
+                      f"sets dt = {dt:.4g} (remove one of them)", UserWarning, stacklevel=2)
+    return dt
 
 
 def error_estimates(sim):

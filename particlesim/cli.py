@@ -6,6 +6,7 @@ instability, a disk that fills up), keeping what was written so far. Either way 
 stderr (docs/user-guide.md, *Exit codes and what is kept*).
 """
 import argparse
+import math
 import errno
 import os
 import re
@@ -15,6 +16,7 @@ import tempfile
 import time
 import warnings
 
+from .backend.compiler import COMPILE
 from .timing import Progress
 
 EXIT_BAD_INPUT = 2
@@ -31,6 +33,32 @@ def _say(msg):
         sys.stderr.flush()
 
 
+def _rate(x):
+    """Millions per second with three significant digits (small runs no longer print 0.00)."""
+    return f"{x / 1e6:.3g} M"
+
+
+def _backend_label(name):
+    if name == "cuda" and os.environ.get("NUMBA_ENABLE_CUDASIM", "0") == "1":
+        return "cuda (numba's CUDA simulator: correctness only, not speed)"
+    return name
+
+
+def _report_compiling():
+    """Say once, while it happens, that kernels are being compiled (a first run of a scene);
+    loads from the kernel cache are quick and stay quiet."""
+    said = {"done": False}
+
+    def listener(name, seconds):
+        if not said["done"] and seconds > 0.5:
+            said["done"] = True
+            # on stdout, with the summary: stderr carries only the one line of a failure
+            if not _QUIET:
+                print(f"particlesim: compiling kernels for this scene ({name} took {seconds:.1f} s); "
+                      "they are cached, so the next run starts at once", flush=True)
+    COMPILE.listener = listener
+
+
 def _fail(msg):
     _say(f"particlesim: error: {msg}")
     return EXIT_BAD_INPUT
@@ -43,6 +71,16 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message):
         _say(f"particlesim: error: {message} (see '{self.prog} --help')")
         self.exit(EXIT_BAD_INPUT)
+
+
+def _positive_float(v):
+    try:
+        x = float(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
+    if not (x > 0 and math.isfinite(x)):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {v}")
+    return x
 
 
 def _int_at_least(lo):
@@ -193,6 +231,8 @@ def cmd_run(a):
     from .simulation import Simulation, SimulationError, make_simulation
 
     t0 = time.perf_counter()
+    _report_compiling()
+    compile_start = COMPILE.seconds
     if a.resume:
         if a.scene is not None or a.set:
             return _fail("--resume takes the scene from the checkpoint; do not give a scene or --set")
@@ -251,9 +291,14 @@ def cmd_run(a):
         sim = MPISimulation(scene, backend=a.backend, precision=a.precision, substeps=a.substeps)
     if sim is None:
         sim = make_simulation(scene, backend=a.backend, precision=a.precision, substeps=a.substeps)
+    if a.time is not None:
+        # a run length in simulated time: the steps that reach it (dt may come from the scene's
+        # target_dt_over_tc, so it is known only now)
+        total = int(math.ceil(a.time / sim.dt - 1e-9))
     steps = total - sim.step_count
     if steps < 0:
-        return _fail(f"--steps {total}: the checkpoint is already at step {sim.step_count}")
+        what = f"--time {a.time:g} (step {total})" if a.time is not None else f"--steps {total}"
+        return _fail(f"{what}: the checkpoint is already at step {sim.step_count}")
     live = None
     if live_plan is not None:
         from .render import RenderError
@@ -278,8 +323,9 @@ def cmd_run(a):
                 writer = sim.open_writer(out, overwrite=a.overwrite)
         except OSError as e:
             return _fail(f"{out}: cannot open the trajectory: {_cause(e)}")
-    ke0 = sim.kinetic_energy()
+    obs0 = sim.observables()
     t1 = time.perf_counter()
+    compile0 = COMPILE.seconds
     progress = Progress(steps, a.progress)
     writing = out                # the file a write failure is about
     failed = n_frames = None
@@ -323,17 +369,25 @@ def cmd_run(a):
         _say(f"particlesim: run failed: {failed}")
         return EXIT_RUN_FAILED
     t2 = time.perf_counter()
-    ke1 = sim.kinetic_energy()
-    print(f"scene      {scene.name} ({scene.source})")
-    print(f"backend    {a.backend}, {sim.precision}, {sim.integrator}, "
+    obs1 = sim.observables()
+    compile_run = COMPILE.seconds - compile0      # first calls of kernels inside the run
+    run_s = max(t2 - t1 - compile_run, 1e-12)
+    print(f"scene      {scene.name} ({scene.source}), model {scene['scene']['model']}")
+    print(f"backend    {_backend_label(a.backend)}, {sim.precision}, {sim.integrator or 'model step'}, "
           f"grid {sim.grid.build_kind if sim.grid is not None else 'none'}")
     print(f"particles  {sim.n}")
     print(f"steps      {steps} x dt {sim.dt:g} = t {sim.time:g}"
           + (f" (from step {total - steps})" if a.resume else "")
-          + (f"   (dt/t_c = {sim.dt_over_tc():.3g}, {sim.substeps} substep(s))" if sim.grid is not None else ""))
-    print(f"kinetic    {ke0:.6g} -> {ke1:.6g}")
-    print(f"wall       {t2 - t1:.2f} s run + {t1 - t0:.2f} s setup/compile; "
-          f"{sim.n * max(steps, 1) / max(t2 - t1, 1e-12) / 1e6:.2f} M particle-steps/s")
+          + (f"   (dt/t_c = {sim.dt_over_tc():.3g}, {sim.substeps} substep(s))" if sim.dt_over_tc() > 0 else ""))
+    for name in obs1:
+        before = obs0.get(name)
+        print(f"{'observed' if name == next(iter(obs1)) else '':<10} {name} "
+              + (f"{before:.6g} -> " if before is not None else "") + f"{obs1[name]:.6g}")
+    compiled = COMPILE.seconds - compile_start
+    print(f"wall       {run_s:.2f} s run + {t1 - t0 - (compile0 - compile_start):.2f} s setup"
+          + (f" + {compiled:.2f} s compiling {COMPILE.kernels} kernels (cached for the next run)"
+             if compiled > 0.5 else "")
+          + f"; {_rate(sim.n * max(steps, 1) / run_s)} particle-steps/s")
     if n_frames is not None:
         print(f"output     {out} ({n_frames} frames every {every} steps)")
     if a.checkpoint_every:
@@ -411,7 +465,10 @@ def build_parser():
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a scene")
     r.add_argument("scene", nargs="?", default=None, help="built-in scene name or FILE.toml (default: cube)")
-    r.add_argument("--steps", type=_int_at_least(0))
+    length = r.add_mutually_exclusive_group()
+    length.add_argument("--steps", type=_int_at_least(0), help="steps to run to (default: [scene] steps)")
+    length.add_argument("--time", type=_positive_float, metavar="T",
+                        help="simulated time to run to (steps = ceil(T / dt)), instead of --steps")
     r.add_argument("--out", help="trajectory file (H5MD); default: the scene's [output] path")
     r.add_argument("--every", type=_int_at_least(1), help="write a frame every K steps")
     r.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")

@@ -22,6 +22,7 @@ CUDA::
             body(i, a, b)
 """
 import hashlib
+import time
 import inspect
 import math
 import sys
@@ -34,6 +35,27 @@ from . import cache, registry
 
 def _clone(fn, ns):
     return pytypes.FunctionType(fn.__code__, ns, fn.__name__, fn.__defaults__, fn.__closure__)
+
+
+class CompileStats:
+    """Seconds spent in the first call of each launcher (numba compiles it then, or loads it
+    from the kernel cache), for this process: ``seconds``, ``kernels`` (how many first calls),
+    and an optional ``listener(name, seconds)`` told after each one (the CLI's progress line)."""
+
+    def __init__(self):
+        self.seconds = 0.0
+        self.kernels = 0
+        self.listener = None
+
+    def add(self, name, seconds):
+        self.seconds += seconds
+        self.kernels += 1
+        if self.listener is not None:
+            self.listener(name, seconds)
+
+
+#: the process's compile statistics (CPU backend; CUDA dispatchers compile per launch shape)
+COMPILE = CompileStats()
 
 
 class KernelSet:
@@ -95,4 +117,13 @@ class KernelSet:
         """Run kernel body ``name`` for every ``i`` in ``range(n)``."""
         if n <= 0:
             return
-        self.target.run(self.launcher(name), int(n), args)
+        lk = self.launcher(name)
+        sigs = getattr(lk, "signatures", None)
+        if sigs is None or sigs:
+            self.target.run(lk, int(n), args)
+            return
+        # the launcher's first call compiles it (or loads it from the on-disk cache): timed
+        # apart, so a run can report compile time and run time separately
+        t = time.perf_counter()
+        self.target.run(lk, int(n), args)
+        COMPILE.add(name, time.perf_counter() - t)

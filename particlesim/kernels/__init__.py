@@ -11,3 +11,4 @@ component contiguous), scalars per particle are ``(capacity,)``; ``n`` is the li
 from . import hashing, radix_sort, grid_sort, grid_atomic, neighbours, integrate, reduce, compact, random  # noqa: F401
 from . import render  # noqa: F401,E402  (rendering: particlesim.render)
 from . import slabs  # noqa: F401,E402  (MPI slab decomposition: particlesim.mpi)
+from . import sph  # noqa: F401,E402  (SPH smoothing kernels: particlesim.models.sph)

@@ -173,3 +173,16 @@ def initial_particles(scene):
     else:
         m = (p["density"] if p["density"] is not None else 1.0) * 4.0 / 3.0 * math.pi * r ** 3
     return pos, vel, np.full(n, r), np.full(n, m), ids
+
+
+def check_periodic_reach(sc, reach, what, axes=3):
+    """A periodic axis must be at least twice the neighbour reach (``reach``: cutoff + skin,
+    length units), or a particle would meet its own image; ``axes``: 2 for a 2-D model (z
+    is not a neighbour axis). Raises a SceneError naming ``[box]`` and ``what`` set the reach."""
+    box = sc["box"]
+    ext = box["hi"] - box["lo"]
+    for a in range(axes):
+        if box["boundary"][a] == "periodic" and ext[a] < 2 * reach * (1 - 1e-12):
+            raise SceneError(sc.source, "box", "hi", f"the periodic {'xyz'[a]} axis is {ext[a]:g} long, shorter "
+                                                     f"than twice the neighbour reach {reach:g} ({what}); "
+                                                     "enlarge the box or shorten the reach")

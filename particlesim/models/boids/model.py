@@ -44,7 +44,8 @@ from ...model_registry import register_model
 from ...neighbour_list import scene_list
 from ...scene import SceneError
 from ...state import ParticleState, register_attribute
-from ..particles import SECTION as PARTICLES, check_particles, check_radius_fits, initial_particles
+from ..particles import (SECTION as PARTICLES, check_particles, check_periodic_reach, check_radius_fits,
+                         initial_particles)
 from . import kernels as kb
 from .schema import BOIDS
 
@@ -113,7 +114,32 @@ class BoidsSimulation(Engine):
     @classmethod
     def check_scene(cls, sc):
         check_particles(sc)
-        check_radius_fits(sc)
+        b = sc["boids"]
+        if b["dims"] == 2:
+            # a 2-D flock lives in the plane z = mid-box: z is not a neighbour axis, so a thin box
+            # is fine (only x and y must hold the spheres)
+            p, box = sc["particles"], sc["box"]
+            ext = (box["hi"] - box["lo"])[:2]
+            if p["radius"] * 2 > ext.min():
+                raise SceneError(sc.source, "particles", "radius", f"{p['radius']:g} does not fit the box")
+        else:
+            check_radius_fits(sc)
+        cutoff, skin = cls._reach(b)
+        key = "vicsek_radius" if b["rules"] == "vicsek" else "the largest rule radius"
+        check_periodic_reach(sc, cutoff + skin, f"[boids] {key} {cutoff:g} + skin {skin:g}",
+                             axes=2 if b["dims"] == 2 else 3)
+
+    @staticmethod
+    def _reach(b):
+        """(cutoff, skin) of the neighbour grid for a ``[boids]`` section."""
+        if b["rules"] == "reynolds":
+            cutoff = max(b["separation_radius"], b["alignment_radius"], b["cohesion_radius"])
+        else:
+            cutoff = b["vicsek_radius"]
+        skin = b["skin"]
+        if skin is None:
+            skin = 0.2 * cutoff if b["rules"] == "reynolds" else 0.0
+        return cutoff, float(skin)
 
     def setup(self, substeps):
         if substeps not in (None, 1, "1", "auto"):
@@ -156,9 +182,9 @@ class BoidsSimulation(Engine):
         self.ip, self.bc = self._box_parameters(self.dt)
 
         periodic = [x == "periodic" for x in box["boundary"]]
-        skin = b["skin"]
-        if skin is None:
-            skin = 0.2 * self.cutoff if self.rules == "reynolds" else 0.0
+        if self.dims == 2:
+            periodic[2] = False  # one layer of cells in z: the plane of a 2-D flock
+        skin = self._reach(b)[1]
         if skin > 0 and self.rules == "vicsek":
             raise SceneError(src, "boids", "skin", "the Vicsek rules take no Verlet list (skin = 0)")
         self.skin = float(skin)

@@ -17,7 +17,8 @@ from ...model_registry import register_model
 from ...neighbour_list import scene_list
 from ...scene import SceneError, choice, integer, nonneg, positive, restitution
 from ...state import ParticleState
-from ..particles import SECTION as PARTICLES, check_particles, check_radius_fits, initial_particles
+from ..particles import (SECTION as PARTICLES, check_particles, check_periodic_reach, check_radius_fits,
+                         initial_particles)
 
 _INTEGRATOR_KERNELS = {"euler": "k_euler", "symplectic-euler": "k_symplectic_euler",
                        "velocity-verlet": "k_verlet_drift"}
@@ -60,6 +61,10 @@ class DEMModel(Engine):
             if c["restitution"] is not None and c["damping"] is not None:
                 raise SceneError(sc.source, "collisions", "restitution", "give restitution or damping, not both")
         check_radius_fits(sc)
+        if sc.has_collisions:
+            r, skin = sc["particles"]["radius"], sc["collisions"]["skin"]
+            check_periodic_reach(sc, 2 * r + skin, f"the contact distance 2 x [particles] radius {r:g} + "
+                                                   f"[collisions] skin {skin:g}")
 
     def setup(self, substeps):
         scene = self.scene

@@ -1,0 +1,293 @@
+"""Cellular growth (Klemmt's "Cellular Design"): the neighbour rules as kernels of the one set.
+
+One pair pass per step on the shared grid (the 27-cell loop, ``pair_init = cell_init``,
+``pair_term = cell_term``) gives every cell, from its neighbours ``j`` within the grid cutoff
+(``r = x_j - x_k``, ``r = |r|``, ``n = r / r``, ``d`` the intended distance):
+
+- repel, for ``r < d``:                  ``v += w_rep (r - d) / d n``   (away from j)
+- attract, for ``d <= r < r_att``:       ``v += w_att (r - d) / d n``   (toward j)
+- the neighbour count and centroid, over ``r < r_nbr`` (for division)
+- the 3 nearest neighbours (:func:`cell_knn3_term`, a k-nearest query with k = 3, written
+  once; ties broken by id, so the choice does not depend on the iteration order), and from
+  them the planarity pull ``v += w_plan (r_1 . m) / d m`` along the unit normal ``m`` of the
+  plane through the 3 neighbours: toward the plane, zero on it (Klemmt's rule; with
+  ``planarity_target = "centroid"`` along the same normal toward the centroid of all the
+  neighbours within r_nbr instead, a smoothing that damps buckling).
+
+The motion is overdamped (Klemmt, Lomas): the summed rule velocity ``v`` (length/time) is the
+velocity, ``x += v dt``. Weights are speeds (length/time), lengths in the scene's units.
+
+Model parameters ``mp`` (real array, :data:`CELL_MP_N` entries)::
+
+    [d, w_rep, w_att, r_att^2, r_nbr^2, w_plan, dims (2 or 3), target (0 plane, 1 centroid)]
+
+Neighbour data ``data = (pos (3, n), id (n,))`` in the grid's iteration order.
+"""
+from ...backend.registry import device, kernel
+
+CELL_MP_D = 0
+CELL_MP_REP = 1
+CELL_MP_ATT = 2
+CELL_MP_ATT2 = 3
+CELL_MP_NBR2 = 4
+CELL_MP_PLAN = 5
+CELL_MP_DIMS = 6
+CELL_MP_TARGET = 7
+CELL_MP_N = 8
+
+#: the distance of an empty k-nearest slot (any real pair is nearer)
+CELL_FAR = 1e30
+#: random-number purposes of this model (kernels/random.py streams)
+CELL_PR_DIVIDE = 41
+CELL_PR_DIRECTION = 42
+
+# division parameters: mpd (real) and ipd (int64)
+CELL_DP_PROB = 0       # probability of a ready boundary cell dividing in one step
+CELL_DP_HALF = 1       # daughter offset (d / 2)
+CELL_DP_N = 2
+CELL_DI_NMIN = 0       # boundary: nmin <= neighbours <= nmax
+CELL_DI_NMAX = 1
+CELL_DI_COOL = 2       # steps between a cell's divisions (and from its birth)
+CELL_DI_DIMS = 3
+CELL_DI_OUTWARD = 4    # 1: outward from the neighbours' centroid, 0: random
+CELL_DI_N = 5
+
+
+# -- the k-nearest query (k = 3) ---------------------------------------------------------------
+
+@device
+def cell_before(r2, jid, d, did):
+    """(r2, jid) sorts before (d, did): nearer, or as near with the smaller id."""
+    return (r2 < d) or (r2 == d and jid < did)
+
+
+@device
+def cell_knn3_init(k, data, mp):
+    far = real(CELL_FAR)  # noqa: F821
+    z = real(0.0)  # noqa: F821
+    return (far, z, z, z, -1, far, z, z, z, -1, far, z, z, z, -1)
+
+
+@device
+def cell_knn3_push(a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12, a13, a14, r2, rx, ry, rz, jid):
+    """The 3 nearest ``(d2_1, rx_1, ry_1, rz_1, id_1, ... id_3)`` (sorted by squared distance,
+    then id) after offering a neighbour at squared distance ``r2``, offset ``r``, id ``jid``.
+    The offset is kept, not an index, so the plane is right across periodic boundaries and
+    for ghosts alike."""
+    if not cell_before(r2, jid, a10, a14):
+        return (a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12, a13, a14)
+    if not cell_before(r2, jid, a5, a9):
+        return (a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, r2, rx, ry, rz, jid)
+    if not cell_before(r2, jid, a0, a4):
+        return (a0, a1, a2, a3, a4, r2, rx, ry, rz, jid, a5, a6, a7, a8, a9)
+    return (r2, rx, ry, rz, jid, a0, a1, a2, a3, a4, a5, a6, a7, a8, a9)
+
+
+@device
+def cell_knn3_term(a, k, j, rx, ry, rz, r2, data, mp):
+    """The k-nearest query (k = 3) as a pair term: ``a`` as :func:`cell_knn3_push` keeps it."""
+    return cell_knn3_push(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9], a[10], a[11], a[12],
+                          a[13], a[14], r2, rx, ry, rz, data[1][j])
+
+
+@kernel
+def k_cell_knn3(i, gp, gi, grid, order, data, mp, out):
+    """out[:, owner(i)] = the ids of entry i's 3 nearest neighbours (-1 where it has fewer);
+    with ``pair_init``/``pair_term`` bound to :func:`cell_knn3_init` / :func:`cell_knn3_term`."""
+    a = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+    o = grid_owner(order, i)  # noqa: F821
+    out[0, o] = a[4]
+    out[1, o] = a[9]
+    out[2, o] = a[14]
+
+
+@device
+def cell_plane_pull(d3, x1, y1, z1, x2, y2, z2, x3, y3, z3, tx, ty, tz, mp):
+    """The planarity velocity (3-tuple) from the 3 nearest neighbours' offsets ``r_1, r_2, r_3``
+    (``d3``: the third one's squared distance, :data:`CELL_FAR` if there are fewer than 3):
+    ``w_plan (t . m) / d m`` with ``m`` the unit normal of their plane and ``t`` a target
+    offset: ``r_1`` (any point of the plane: the pull toward the plane) or the centroid of
+    all the neighbours (the pull along the plane's normal toward that centroid); zero with fewer than 3 neighbours or when they are (nearly) collinear."""
+    z = real(0.0)  # noqa: F821
+    if d3 >= real(CELL_FAR):  # noqa: F821
+        return (z, z, z)
+    ax = x2 - x1
+    ay = y2 - y1
+    az = z2 - z1
+    bx = x3 - x1
+    by = y3 - y1
+    bz = z3 - z1
+    mx = ay * bz - az * by
+    my = az * bx - ax * bz
+    mz = ax * by - ay * bx
+    mm = mx * mx + my * my + mz * mz
+    la = ax * ax + ay * ay + az * az
+    lb = bx * bx + by * by + bz * bz
+    # |a x b|^2 >= 1e-6 |a|^2 |b|^2: the angle between the edges is above ~0.06 degrees
+    if not (mm > real(1e-6) * la * lb):  # noqa: F821
+        return (z, z, z)
+    inv = real(1.0) / math.sqrt(mm)  # noqa: F821
+    mx *= inv
+    my *= inv
+    mz *= inv
+    c = mp[CELL_MP_PLAN] * (tx * mx + ty * my + tz * mz) / mp[CELL_MP_D]
+    return (c * mx, c * my, c * mz)
+
+
+# -- the rules' pair term ------------------------------------------------------------------------
+
+@device
+def cell_init(k, data, mp):
+    """``(vx, vy, vz, sx, sy, sz, count)`` of the rules, then the 3 nearest (15 entries)."""
+    z = real(0.0)  # noqa: F821
+    far = real(CELL_FAR)  # noqa: F821
+    return (z, z, z, z, z, z, 0, far, z, z, z, -1, far, z, z, z, -1, far, z, z, z, -1)
+
+
+@device
+def cell_term(a, k, j, rx, ry, rz, r2, data, mp):
+    """Repel / attract velocity, the neighbour count and offset sum, and the 3 nearest."""
+    d = mp[CELL_MP_D]
+    vx = a[0]
+    vy = a[1]
+    vz = a[2]
+    if r2 < mp[CELL_MP_ATT2]:
+        r = math.sqrt(r2)  # noqa: F821
+        w = mp[CELL_MP_REP] if r < d else mp[CELL_MP_ATT]
+        if r > real(0.0):  # noqa: F821
+            c = w * (r - d) / (d * r)
+            vx += c * rx
+            vy += c * ry
+            vz += c * rz
+    sx = a[3]
+    sy = a[4]
+    sz = a[5]
+    cnt = a[6]
+    if r2 < mp[CELL_MP_NBR2]:
+        sx += rx
+        sy += ry
+        sz += rz
+        cnt += 1
+    q = cell_knn3_push(a[7], a[8], a[9], a[10], a[11], a[12], a[13], a[14], a[15], a[16], a[17], a[18], a[19],
+                       a[20], a[21], r2, rx, ry, rz, data[1][j])
+    return (vx, vy, vz, sx, sy, sz, cnt, q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8], q[9], q[10],
+            q[11], q[12], q[13], q[14])
+
+
+@kernel
+def k_cell_pass(i, gp, gi, grid, order, data, mp, vel, nbr, outv):
+    """The step's neighbour pass, for entry i (owner o): ``vel[:, o]`` = the rules' velocity,
+    ``nbr[o]`` = neighbours within r_nbr, ``outv[:, o]`` = x_o minus their centroid (0 if none).
+    In 2-D (``mp[CELL_MP_DIMS] = 2``) the velocity has no z part."""
+    b = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+    cnt = b[6]
+    tx = b[8]
+    ty = b[9]
+    tz = b[10]
+    if mp[CELL_MP_TARGET] > real(0.5) and cnt > 0:  # noqa: F821
+        inv = real(1.0) / real(cnt)  # noqa: F821
+        tx = b[3] * inv
+        ty = b[4] * inv
+        tz = b[5] * inv
+    p = cell_plane_pull(b[17], b[8], b[9], b[10], b[13], b[14], b[15], b[18], b[19], b[20], tx, ty, tz, mp)
+    o = grid_owner(order, i)  # noqa: F821
+    vel[0, o] = b[0] + p[0]
+    vel[1, o] = b[1] + p[1]
+    vz = b[2] + p[2]
+    if mp[CELL_MP_DIMS] < real(2.5):  # noqa: F821
+        vz = real(0.0)  # noqa: F821
+    vel[2, o] = vz
+    nbr[o] = cnt
+    if cnt > 0:
+        inv = real(1.0) / real(cnt)  # noqa: F821
+        outv[0, o] = -b[3] * inv
+        outv[1, o] = -b[4] * inv
+        outv[2, o] = -b[5] * inv
+    else:
+        outv[0, o] = real(0.0)  # noqa: F821
+        outv[1, o] = real(0.0)  # noqa: F821
+        outv[2, o] = real(0.0)  # noqa: F821
+
+
+@kernel
+def k_cell_move(i, pos, vel, ip, bc):
+    """Overdamped step: ``x += v dt`` (``ip[0] = dt``), then the box's boundaries (walls clamp
+    the centre, periodic axes wrap; ``ip``/``bc`` as in kernels/integrate.py)."""
+    dt = ip[0]
+    for a in range(3):
+        x = pos[a, i] + vel[a, i] * dt
+        x, v = boundary_axis(x, vel[a, i], real(0.0), ip[6 + a], ip[9 + a], bc[a], real(0.0))  # noqa: F821
+        pos[a, i] = x
+
+
+# -- division ------------------------------------------------------------------------------------
+
+@kernel
+def k_cell_want(i, seed, step, mpd, ipd, ids, nbr, born, want):
+    """want[i] = 1 when cell i divides this step (before the maximum count): a boundary cell
+    (``nmin <= nbr[i] <= nmax``), ready (``step - born[i] >= cool-down steps``), and its draw
+    from the counter-based generator (its id, the step) below the per-step probability."""
+    w = 0
+    c = nbr[i]
+    if c >= ipd[CELL_DI_NMIN] and c <= ipd[CELL_DI_NMAX] and step - born[i] >= ipd[CELL_DI_COOL]:
+        if rand_uniform(seed, ids[i], CELL_PR_DIVIDE, step, 0) < mpd[CELL_DP_PROB]:  # noqa: F821
+            w = 1
+    want[i] = w
+
+
+@kernel
+def k_cell_candidates(i, want, off, ids, out):
+    """out[off[i]] = ids[i] for every dividing cell i: the parents' ids, in slot order."""
+    if want[i] != 0:
+        out[off[i]] = ids[i]
+
+
+@kernel
+def k_cell_divide(i, n, seed, step, next_id, births, use_g, gidx, want, off, mpd, ipd, pos, vel, ids, gen,
+                  born, outv):
+    """Place the daughter of each dividing cell i among the first ``births`` candidates: slot
+    ``n + off[i]``, id ``next_id + g`` with ``g`` the parent's place among all of this step's
+    dividing parents in id order (``off[i]`` serially, ``gidx[off[i]]`` under MPI), at
+    ``d / 2`` from the parent along the unit vector from the neighbours' centroid to the
+    parent (``outv``), or along a random direction (counter-based: parent id, step) when
+    asked or when the parent sits on the centroid (within 1e-6 d)."""
+    if want[i] == 0:
+        return
+    q = off[i]
+    if q >= births:
+        return
+    g = q
+    if use_g != 0:
+        g = gidx[q]
+    half = mpd[CELL_DP_HALF]
+    ux = outv[0, i]
+    uy = outv[1, i]
+    uz = outv[2, i]
+    if ipd[CELL_DI_DIMS] == 2:
+        uz = real(0.0)  # noqa: F821
+    ll = ux * ux + uy * uy + uz * uz
+    tiny = real(2e-6) * half  # noqa: F821
+    if ipd[CELL_DI_OUTWARD] == 0 or not (ll > tiny * tiny):
+        pid = ids[i]
+        ux = rand_normal(seed, pid, CELL_PR_DIRECTION, step, 0)  # noqa: F821
+        uy = rand_normal(seed, pid, CELL_PR_DIRECTION, step, 1)  # noqa: F821
+        uz = rand_normal(seed, pid, CELL_PR_DIRECTION, step, 2)  # noqa: F821
+        if ipd[CELL_DI_DIMS] == 2:
+            uz = real(0.0)  # noqa: F821
+        ll = ux * ux + uy * uy + uz * uz
+        if not (ll > real(0.0)):  # noqa: F821
+            ux = real(1.0)  # noqa: F821
+            ll = real(1.0)  # noqa: F821
+    c = half / math.sqrt(ll)  # noqa: F821
+    s = n + q
+    pos[0, s] = pos[0, i] + c * ux
+    pos[1, s] = pos[1, i] + c * uy
+    pos[2, s] = pos[2, i] + c * uz
+    vel[0, s] = real(0.0)  # noqa: F821
+    vel[1, s] = real(0.0)  # noqa: F821
+    vel[2, s] = real(0.0)  # noqa: F821
+    ids[s] = next_id + g
+    gen[i] = gen[i] + 1
+    gen[s] = gen[i]
+    born[i] = step
+    born[s] = step

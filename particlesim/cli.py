@@ -428,6 +428,27 @@ def cmd_scenes(a):
 def cmd_info(a):
     from .io import summarize
     print(summarize(a.file))
+    if a.rows:
+        from .plot import observables_table
+        print(observables_table(a.file, rows=a.rows))
+    return 0
+
+
+def cmd_plot(a):
+    from .io import Trajectory
+    from .plot import PlotError, plot_observables
+    out = a.out or os.path.splitext(a.file)[0] + ".png"
+    if os.path.exists(out) and not a.overwrite:
+        return _fail(f"{out}: output exists (use --overwrite to replace it)")
+    parent = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(parent):
+        return _fail(f"{out}: no such directory {parent}")
+    Trajectory(a.file).close()      # a missing or foreign file: its one-line H5MDError
+    try:
+        names = plot_observables(a.file, out, a.names)
+    except PlotError as e:
+        return _fail(str(e))
+    print(f"{out}: {len(names)} observables ({', '.join(names)}) against time")
     return 0
 
 
@@ -490,9 +511,16 @@ def build_parser():
     r.set_defaults(func=cmd_run)
     s = sub.add_parser("scenes", help="list the built-in scenes")
     s.set_defaults(func=cmd_scenes)
-    i = sub.add_parser("info", help="summarise a trajectory file")
+    i = sub.add_parser("info", help="summarise a trajectory file (with its observables as a table)")
     i.add_argument("file")
+    i.add_argument("--rows", type=_int_at_least(0), default=10, help="rows of the observables table (0: none)")
     i.set_defaults(func=cmd_info)
+    pl = sub.add_parser("plot", help="draw a trajectory's observables against time (PNG)")
+    pl.add_argument("file")
+    pl.add_argument("names", nargs="*", help="observables to draw (default: all)")
+    pl.add_argument("--out", help="PNG path (default: FILE with .png)")
+    pl.add_argument("--overwrite", action="store_true")
+    pl.set_defaults(func=cmd_plot)
     b = sub.add_parser("bench", help="benchmark a model")
     b.add_argument("model", help="dem, fountain (Reeves, --n live particles), or suite "
                                  "(every accuracy/speed case; writes docs/accuracy.md)")

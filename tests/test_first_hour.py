@@ -79,3 +79,26 @@ def test_compile_time_is_counted_apart():
     assert COMPILE.kernels == before + 1          # the first call: compiled (or loaded) and timed
     ks.launch("k_tile_max_speed2", 1, be.zeros((3, 4), np.float64), 4, 4, out)
     assert COMPILE.kernels == before + 1          # later calls are not
+
+
+def test_thermo_log_in_the_file_then_info_table_and_plot(tmp_path, capsys):
+    out = tmp_path / "c.h5"
+    assert main(["run", "cube", "--steps", "40", "--every", "10", "--set", "particles.count=216",
+                 "--precision", "float64", "--out", str(out)]) == 0
+    from particlesim.io import Trajectory
+    with Trajectory(str(out)) as t:
+        names = set(t.observable_names)
+        assert {"kinetic_energy", "potential_energy", "contact_energy", "total_energy", "max_overlap"} <= names
+        _, _, tot = t.observable("total_energy")
+        parts = sum(t.observable(n)[2] for n in ("kinetic_energy", "potential_energy", "contact_energy"))
+        assert abs(tot - parts).max() < 1e-12 * abs(tot).max()
+    capsys.readouterr()
+    assert main(["info", str(out), "--rows", "3"]) == 0
+    table = capsys.readouterr().out
+    assert "total_energy" in table and "step" in table.splitlines()[-4]
+    png = tmp_path / "c.png"
+    assert main(["plot", str(out), "total_energy", "max_overlap", "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["plot", str(out), "nope", "--out", str(tmp_path / "n.png")]) == 2
+    assert "no observable 'nope'" in capsys.readouterr().err
+    assert not (tmp_path / "n.png").exists()

@@ -211,3 +211,33 @@ def test_energy_check_stops_a_blow_up():
                                  check_every=1, energy_growth_limit=2.0))
     with pytest.raises(EnergyBlowUp, match="total energy went from"):
         sim.step(200)
+
+
+def test_checkpoint_resume_is_bitwise(tmp_path):
+    """The stored acceleration is checkpointed: a resumed Yoshida run continues bit for bit."""
+    from particlesim.engine import Engine
+    sc = _scene({"init": "plummer", "count": 60, "integrator": "yoshida4"})
+    a = make_simulation(sc)
+    a.step(3)
+    a.save_checkpoint(str(tmp_path / "nb.ck"))
+    a.step(4)
+    b = Engine.from_checkpoint(str(tmp_path / "nb.ck"))
+    assert b.step_count == 3
+    b.step(4)
+    ha, hb = a.host_state(("pos", "vel", "id")), b.host_state(("pos", "vel", "id"))
+    assert all(np.array_equal(ha[k], hb[k]) for k in ha)
+
+
+def test_plummer_stays_in_virial_equilibrium():
+    """1024 bodies (float32 state, float64 sums), eps = 0.02, dt = 0.01, 5 crossing times
+    (2 sqrt(2) each): 2K/|W| within 0.05 of 1 at every crossing time and the energy kept to
+    1e-3 relative. (The Lagrangian radii of 1024 bodies fluctuate by 5-10 %: measured at
+    4096 bodies over 10 crossing times instead, docs/nbody.md.)"""
+    sim = make_simulation(_scene({"init": "plummer", "count": 1024, "softening": 0.02, "accumulate": "float64"},
+                                 "float32", dt=0.01))
+    e0 = sim.total_energy()
+    for _ in range(5):
+        sim.step(283)
+        obs = sim.observables()
+        assert abs(obs["virial_ratio"] - 1.0) < 0.05, obs
+    assert abs(obs["total_energy"] - e0) < 1e-3 * abs(e0), (obs["total_energy"], e0)

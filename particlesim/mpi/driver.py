@@ -30,7 +30,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from ..context import combine
+from ..context import SerialContext, combine
 from ..engine import Engine, make_simulation
 from ..scene import Scene, load_scene
 from ..state import ParticleState
@@ -372,8 +372,11 @@ class MPISimulation:
         sim = self.sim
         st = ParticleState(sim.be, sim.dtype, max(len(full["id"]), 1), sim.state.names)
         st.set(len(full["id"]), **full)
-        saved = sim.state
+        saved, saved_ctx, saved_list = sim.state, sim.ctx, sim.nlist
         sim.state = st  # the rank's grid is the serial lattice: it serves the whole state too
+        # the gathered state is a serial view: no collective (only this rank is here), and the
+        # rank's Verlet list stays the rank's (the view's pair passes use the plain grid)
+        sim.ctx, sim.nlist = SerialContext(sim), None
         last = getattr(self, "_last_sum", None)
         saved_last = getattr(sim, "last", None)
         if last is not None:
@@ -381,7 +384,7 @@ class MPISimulation:
         try:
             return fn()
         finally:
-            sim.state = saved
+            sim.state, sim.ctx, sim.nlist = saved, saved_ctx, saved_list
             if last is not None:
                 sim.last = saved_last
 

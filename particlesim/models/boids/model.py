@@ -124,10 +124,10 @@ class BoidsSimulation(Engine):
                 raise SceneError(sc.source, "particles", "radius", f"{p['radius']:g} does not fit the box")
         else:
             check_radius_fits(sc)
-        cutoff, skin = cls._reach(b)
+        # the cutoff alone (a skin too long for the box is named by the Verlet list's own check)
+        cutoff = cls._reach(b)[0]
         key = "vicsek_radius" if b["rules"] == "vicsek" else "the largest rule radius"
-        check_periodic_reach(sc, cutoff + skin, f"[boids] {key} {cutoff:g} + skin {skin:g}",
-                             axes=2 if b["dims"] == 2 else 3)
+        check_periodic_reach(sc, cutoff, f"[boids] {key} {cutoff:g}", axes=2 if b["dims"] == 2 else 3)
 
     @staticmethod
     def _reach(b):

@@ -35,6 +35,8 @@ CELL_MP_DIMS = 6
 CELL_MP_TARGET = 7
 CELL_MP_N = 8
 
+#: the smallest sine of the angle between two edges of the 3 nearest for their plane to count
+CELL_MIN_SIN = 0.2
 #: the distance of an empty k-nearest slot (any real pair is nearer)
 CELL_FAR = 1e30
 #: random-number purposes of this model (kernels/random.py streams)
@@ -107,7 +109,9 @@ def cell_plane_pull(d3, x1, y1, z1, x2, y2, z2, x3, y3, z3, tx, ty, tz, mp):
     (``d3``: the third one's squared distance, :data:`CELL_FAR` if there are fewer than 3):
     ``w_plan (t . m) / d m`` with ``m`` the unit normal of their plane and ``t`` a target
     offset: ``r_1`` (any point of the plane: the pull toward the plane) or the centroid of
-    all the neighbours (the pull along the plane's normal toward that centroid); zero with fewer than 3 neighbours or when they are (nearly) collinear."""
+    all the neighbours (the pull along the plane's normal toward that centroid); zero with
+    fewer than 3 neighbours or when their triangle is too thin (an edge angle with sine below
+    :data:`CELL_MIN_SIN`)."""
     z = real(0.0)  # noqa: F821
     if d3 >= real(CELL_FAR):  # noqa: F821
         return (z, z, z)
@@ -123,8 +127,9 @@ def cell_plane_pull(d3, x1, y1, z1, x2, y2, z2, x3, y3, z3, tx, ty, tz, mp):
     mm = mx * mx + my * my + mz * mz
     la = ax * ax + ay * ay + az * az
     lb = bx * bx + by * by + bz * bz
-    # |a x b|^2 >= 1e-6 |a|^2 |b|^2: the angle between the edges is above ~0.06 degrees
-    if not (mm > real(1e-6) * la * lb):  # noqa: F821
+    # nearly collinear neighbours leave the normal to their noise, which tilts it by that noise
+    # over the sine of the angle between the edges: they count only above CELL_MIN_SIN
+    if not (mm > real(CELL_MIN_SIN * CELL_MIN_SIN) * la * lb):  # noqa: F821
         return (z, z, z)
     inv = real(1.0) / math.sqrt(mm)  # noqa: F821
     mx *= inv

@@ -148,6 +148,8 @@ class CellularModel(Engine):
         sc = self.scene
         c, box = sc["cellular"], sc["box"]
         self.dt = sc["scene"]["dt"]
+        # x += v dt with v the rules' velocity (no inertia): named for the CLI's summary line
+        self.integrator = "overdamped-euler"
         self.seed = int(sc["scene"]["seed"])
         self.substeps = 1 if substeps in (None, "auto") else int(substeps)
         self.distance = d = c["distance"]

@@ -110,6 +110,20 @@ def dem_energy_term(acc, k, j, rx, ry, rz, r2, data, mp):
     return acc + real(0.25) * mp[0] * ov * ov  # noqa: F821
 
 
+@device
+def dem_overlap_init(k, data, mp):
+    return real(0.0)  # noqa: F821
+
+
+@device
+def dem_overlap_term(acc, k, j, rx, ry, rz, r2, data, mp):
+    """The largest overlap D - d of entry k with any neighbour (0 without contact)."""
+    dd = pair_contact_distance(data, mp, k, j)  # noqa: F821
+    if r2 >= dd * dd:
+        return acc
+    return max(acc, dd - math.sqrt(r2))  # noqa: F821
+
+
 @kernel
 def k_pair_scalar(i, gp, gi, grid, order, data, mp, out):
     """out[owner(i)] = sum of a scalar pair_term over entry i's neighbours."""

@@ -62,9 +62,10 @@ class DEMModel(Engine):
                 raise SceneError(sc.source, "collisions", "restitution", "give restitution or damping, not both")
         check_radius_fits(sc)
         if sc.has_collisions:
-            r, skin = sc["particles"]["radius"], sc["collisions"]["skin"]
-            check_periodic_reach(sc, 2 * r + skin, f"the contact distance 2 x [particles] radius {r:g} + "
-                                                   f"[collisions] skin {skin:g}")
+            # the contact distance alone (a skin too long for the box is named by the Verlet
+            # list's own check)
+            r = sc["particles"]["radius"]
+            check_periodic_reach(sc, 2 * r, f"the contact distance 2 x [particles] radius {r:g}")
 
     def setup(self, substeps):
         scene = self.scene
@@ -251,3 +252,33 @@ class DEMModel(Engine):
         return self.ctx.allreduce(local)
 
     interaction_energy = contact_energy
+
+    def max_overlap(self):
+        """The largest overlap D - d of any contact (length units; 0 without contacts), of the
+        whole system (collective under MPI)."""
+        if self.grid is None:
+            return 0.0
+        with self.ctx.pair_pass(("vel",)) as reuse:
+            st = self.state
+            ks, gp, grid, order, data = self.pair_view(self._grid_arrays(), {"pair_init": "dem_overlap_init",
+                                                                             "pair_term": "dem_overlap_term"},
+                                                       reuse=reuse)
+            out = self.be.zeros(max(st.n, 1), self.dtype)
+            ks.launch("k_pair_scalar", st.n, gp, self.grid.gi, grid, order, data, self.mp, out)
+            local = float(np.max(self.be.to_host(out)[:self.ctx.n_owned], initial=0.0))
+        return self.ctx.allreduce(local, "max")
+
+    def observables(self):
+        """The thermo log of each frame: kinetic, gravitational, contact and total energy (joules
+        if SI), the largest overlap as a fraction of the contact distance, the particle count."""
+        ke, pe = self.kinetic_energy(), self.potential_energy_gravity()
+        obs = {"kinetic_energy": ke, "particle_count": float(self.state.n)}
+        if np.any(self.scene["scene"]["gravity"]):
+            obs["potential_energy"] = pe
+        if self.grid is not None:
+            ce = self.contact_energy()
+            obs.update(contact_energy=ce, total_energy=ke + pe + ce,
+                       max_overlap=self.max_overlap() / (2 * self._radius))
+        else:
+            obs["total_energy"] = ke + pe
+        return obs

@@ -57,14 +57,21 @@ def nbody_sum(xi, yi, zi, iself, pos_j, mass_j, j0, j1, eps2):
     floor = real(NBODY_R2_FLOOR)  # noqa: F821
     zero = real(0.0)  # noqa: F821
     one = real(1.0)  # noqa: F821
-    for j in range(j0, j1):
-        dx = pos_j[0, j] - xi
-        dy = pos_j[1, j] - yi
-        dz = pos_j[2, j] - zi
+    # views from 0: the loop index is then provably non-negative, so numba's negative-index
+    # wraparound folds away and the loads are contiguous vector loads, not gathers
+    xs = pos_j[0, j0:j1]
+    ys = pos_j[1, j0:j1]
+    zs = pos_j[2, j0:j1]
+    ms = mass_j[j0:j1]
+    tself = iself - j0
+    for t in range(j1 - j0):
+        dx = xs[t] - xi
+        dy = ys[t] - yi
+        dz = zs[t] - zi
         r2 = max(dx * dx + dy * dy + dz * dz + eps2, floor)
         inv = one / math.sqrt(r2)
         # a select, not a branch: the loop stays vectorisable
-        w = mass_j[j] * inv if j != iself else zero
+        w = ms[t] * inv if t != tself else zero
         w3 = w * inv * inv
         ax += nbody_acc(w3 * dx)  # noqa: F821
         ay += nbody_acc(w3 * dy)  # noqa: F821

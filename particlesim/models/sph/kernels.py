@@ -15,6 +15,9 @@ Neighbour data, in the grid's order:
 density sum it counts like a fluid particle, and in the forces its density and pressure
 mirror the fluid particle's own (``rho_b = rho_k``, ``p_b = p_k``: pressure mirroring) and its
 velocity is zero. The mirroring is branch-free: ``f = kind[j]`` blends the two values.
+The mirrored pressure carries the hydrostatic difference to the boundary particle (Adami et
+al. 2012): ``p_b = p_k + rho_k g . (x_b - x_k)``, so a resting fluid feels the wall hold the
+pressure it would feel from more fluid.
 
 Model parameters ``mp`` (real): the SPH_* columns below.
 """
@@ -39,7 +42,8 @@ SPH_ETA2 = 15    # 0.01 h^2, the artificial viscosity's regulariser
 SPH_HAV = 16     # smoothing length in the artificial viscosity and delta terms
 SPH_WALLV = 17   # viscosity with the boundary: 0 free slip, 1 no slip
 SPH_CLAMP = 18   # 1: negative pressures are clamped to 0
-SPH_N = 19
+SPH_GX = 19      # gravity (3): the hydrostatic term of the boundary's mirrored pressure
+SPH_N = 22
 
 
 # -- equations of state -------------------------------------------------------------------
@@ -124,6 +128,16 @@ def k_sph_boundary_mass(i, gp, gi, grid, order, data, mp, mass):
     mass[o] = mp[SPH_RHO0] / pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
 
 
+@device
+def sph_mirror_pressure(pk, rk, rx, ry, rz, mp):
+    """The pressure a boundary particle at ``r`` from fluid particle k shows it: p_k plus the
+    hydrostatic difference rho_k g . r (never below 0 when the pressure is clamped)."""
+    p = pk + rk * (mp[SPH_GX] * rx + mp[SPH_GX + 1] * ry + mp[SPH_GX + 2] * rz)
+    if mp[SPH_CLAMP] != real(0.0) and p < real(0.0):  # noqa: F821
+        p = real(0.0)  # noqa: F821
+    return p
+
+
 # -- pass 2: forces ------------------------------------------------------------------------------
 
 @device
@@ -147,7 +161,7 @@ def sph_mueller_term(acc, k, j, rx, ry, rz, r2, data, mp):
     rk = rho[k]
     pk = prs[k]
     rj = g * rho[j] + f * rk
-    pj = g * prs[j] + f * pk
+    pj = g * prs[j] + f * sph_mirror_pressure(pk, rk, rx, ry, rz, mp)  # noqa: F821
     mj = mass[j]
     h = mp[SPH_H]
     dw = sph_dw(r2, h, mp[SPH_SDW])  # noqa: F821
@@ -222,7 +236,7 @@ def sph_wcsph_term(acc, k, j, rx, ry, rz, r2, data, mp):
     rk = rho[k]
     pk = prs[k]
     rj = g * rho[j] + f * rk
-    pj = g * prs[j] + f * pk
+    pj = g * prs[j] + f * sph_mirror_pressure(pk, rk, rx, ry, rz, mp)  # noqa: F821
     mj = mass[j]
     dw = sph_dw(r2, mp[SPH_H], mp[SPH_SDW])  # noqa: F821
     # v_kj . x_kj with x_kj = -r (boundary particles do not move)

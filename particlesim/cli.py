@@ -452,6 +452,10 @@ def cmd_plot(a):
     return 0
 
 
+#: models whose benchmark lives in their package (``python -m particlesim.models.<model>.bench``)
+_MODEL_BENCHES = ("nbody", "cellular")
+
+
 def cmd_bench(a):
     from .bench import bench_dem, dumps, format_record
     if a.model == "suite":   # the work-precision suite of `make bench` (particlesim.benchmarks)
@@ -472,8 +476,21 @@ def cmd_bench(a):
                           rules="reynolds" if a.model == "boids" else "vicsek", skin=a.skin)
         print(dumps(rec) if a.json else format_boids(rec))
         return 0
+    if a.model in _MODEL_BENCHES:  # a model package's own benchmark (particlesim/models/<model>/bench.py)
+        if a.n <= 0 or a.steps <= 0:
+            return _fail("bench: --n and --steps must be positive")
+        import importlib
+        bench = importlib.import_module(f"particlesim.models.{a.model}.bench")
+        argv = ["--n", str(a.n), "--backend", a.backend, "--precision", a.precision] + (["--json"] if a.json else [])
+        if a.model == "cellular":
+            argv += ["--steps", str(a.steps)]
+        else:
+            argv += ["--repeat", str(a.repeats)]
+        rc = bench.main(argv)
+        return rc or 0
     if a.model != "dem":
-        return _fail(f"bench: unknown case {a.model!r}; available: dem, fountain, boids, vicsek, suite")
+        return _fail(f"bench: unknown case {a.model!r}; available: dem, fountain, boids, vicsek, "
+                     f"{', '.join(_MODEL_BENCHES)}, suite")
     if a.n <= 0 or a.steps <= 0:
         return _fail("bench: --n and --steps must be positive")
     rec = bench_dem(a.n, a.steps, a.grid, a.hash, a.backend, a.precision, a.repeats, skin=a.skin or 0.0)

@@ -258,3 +258,20 @@ def test_scene_errors_name_the_key():
 def test_builtin_scenes_load(name):
     sc = ps.load_scene(name)
     assert sc["scene"]["model"] == "cellular"
+
+
+def test_checkpoint_resume_continues_bitwise(tmp_path):
+    """A resumed run keeps the id counter and every cell: the same cells as the unbroken run."""
+    from particlesim.engine import Engine
+    a = CellularModel(line(16, cooldown=0.1, division_rate=10.0))
+    a.step(20)
+    a.save_checkpoint(str(tmp_path / "ck.h5"))
+    b = Engine.from_checkpoint(str(tmp_path / "ck.h5"))
+    assert b.next_id == a.next_id
+    a.step(30)
+    b.step(30)
+    names = ("pos", "id", "cell_gen", "cell_born")
+    ha, hb = a.state.to_host(names), b.state.to_host(names)
+    assert a.n == b.n > 48
+    for k in names:
+        assert np.array_equal(ha[k], hb[k]), k

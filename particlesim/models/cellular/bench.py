@@ -1,10 +1,10 @@
 """Benchmark of cellular growth: cell-steps per second while the cells divide, and memory per cell.
 
-``python -m particlesim.models.cellular.bench --n 100000 [--steps 50] [--scene sheet|line]``
+``python -m particlesim.models.cellular.bench --n 100000 [--steps 50]``
 
-``sheet``: a hexagonal disc of about ``n`` cells (the ``cellular_sheet`` rules) whose rim
-cells divide every cool-down; ``line``: a closed ring of ``n`` cells in 2-D (the
-``cellular_line`` rules), every cell of which may divide. A small run first compiles the
+A hexagonal disc of about ``n`` cells with the ``cellular_sheet`` rules, whose rim cells
+divide every cool-down. (A ring of the ``cellular_line`` scene is no benchmark at large n:
+its box, and the uniform grid's cell table with it, grows as n^2.) A small run first compiles the
 kernels (its time is reported apart). Reported: cells at the start and the end, wall seconds,
 cell-steps per second (the sum over steps of the live count, over the wall time), the seconds
 per phase of a profiled rerun, and the memory per cell: NumPy allocations traced by
@@ -25,28 +25,23 @@ from ...scene import load_scene
 from ...simulation import Simulation
 
 
-def bench_scene(kind, n, precision="float32"):
-    """The built-in scene ``cellular_<kind>`` resized to about ``n`` first cells (the box
-    grows with it), allowed to grow to ``2 n``."""
-    if kind == "sheet":
-        radius = math.sqrt(n * math.sqrt(3) / 2 / math.pi)
-        half = radius * 1.6 + 10
-        ov = [f"cellular.init_radius={radius:.6f}", f"box.lo=[{-half}, {-half}, -40.0]",
-              f"box.hi=[{half}, {half}, 40.0]"]
-    else:
-        half = n / (2 * math.pi) * 1.6 + 10
-        ov = [f"cellular.init_count={int(n)}", f"box.lo=[{-half}, {-half}, -1.0]", f"box.hi=[{half}, {half}, 1.0]"]
-    ov += [f"cellular.max_cells={2 * int(n)}", f"scene.precision='{precision}'", "cellular.cooldown=0.5"]
-    return load_scene(f"cellular_{kind}", ov)
+def bench_scene(n, precision="float32"):
+    """The built-in ``cellular_sheet`` scene with a disc of about ``n`` first cells (the box
+    grows with it: 1.6 disc radii in x and y, 80 d high), allowed to grow to ``2 n``."""
+    radius = math.sqrt(n * math.sqrt(3) / 2 / math.pi)
+    half = radius * 1.6 + 10
+    ov = [f"cellular.init_radius={radius:.6f}", f"box.lo=[{-half}, {-half}, -40.0]", f"box.hi=[{half}, {half}, 40.0]",
+          f"cellular.max_cells={2 * int(n)}", f"scene.precision='{precision}'", "cellular.cooldown=0.5"]
+    return load_scene("cellular_sheet", ov)
 
 
-def run(kind="sheet", n=100000, steps=50, backend="cpu", precision="float32"):
+def run(n=100000, steps=50, backend="cpu", precision="float32"):
     t0 = time.perf_counter()
-    warm = Simulation(bench_scene(kind, 200, precision), backend=backend)
+    warm = Simulation(bench_scene(200, precision), backend=backend)
     warm.step(8)
     compile_s = time.perf_counter() - t0
     tracemalloc.start()
-    sim = Simulation(bench_scene(kind, n, precision), backend=backend)
+    sim = Simulation(bench_scene(n, precision), backend=backend)
     n0 = sim.n
     # the first cells wait out the cool-down: run it once untimed so every timed step can divide
     sim.step(int(math.ceil(sim.scene["cellular"]["cooldown"] / sim.dt)))
@@ -61,12 +56,12 @@ def run(kind="sheet", n=100000, steps=50, backend="cpu", precision="float32"):
     wall = time.perf_counter() - t
     traced, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    prof = Simulation(bench_scene(kind, n, precision), backend=backend, profile=True)
+    prof = Simulation(bench_scene(n, precision), backend=backend, profile=True)
     prof.step(int(math.ceil(prof.scene["cellular"]["cooldown"] / prof.dt)))
     prof.timer.reset()
     prof.step(steps)
     phases = {k: v for k, v in prof.timer.seconds.items() if v > 0}
-    return {"model": "cellular", "scene": kind, "backend": backend, "precision": precision,
+    return {"model": "cellular", "scene": "cellular_sheet", "backend": backend, "precision": precision,
             "threads": numba.get_num_threads(), "cells_start": n0, "cells_timed_start": n1, "cells_end": sim.n,
             "steps": steps, "wall_s": wall, "cell_steps_per_s": cell_steps / wall,
             "bytes_per_cell": traced / sim.n, "peak_bytes_per_cell": peak / sim.n,
@@ -80,18 +75,17 @@ def main(argv=None):
                                  description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=100000, help="first cells (about)")
     ap.add_argument("--steps", type=int, default=50, help="timed steps")
-    ap.add_argument("--scene", choices=("sheet", "line"), default="sheet")
     ap.add_argument("--backend", choices=("cpu", "cuda"), default="cpu")
     ap.add_argument("--precision", choices=("float32", "float64"), default="float32")
     ap.add_argument("--json", action="store_true", help="print the record as JSON")
     a = ap.parse_args(argv)
     if a.n < 1 or a.steps < 1:
         ap.error("--n and --steps must be positive")
-    rec = run(a.scene, a.n, a.steps, a.backend, a.precision)
+    rec = run(a.n, a.steps, a.backend, a.precision)
     if a.json:
         print(json.dumps(rec))
         return 0
-    print(f"cellular {rec['scene']} on {rec['backend']} ({rec['precision']}, {rec['threads']} threads): "
+    print(f"{rec['scene']} on {rec['backend']} ({rec['precision']}, {rec['threads']} threads): "
           f"{rec['cells_timed_start']} -> {rec['cells_end']} cells in {rec['steps']} steps, "
           f"{rec['wall_s']:.3f} s, {rec['cell_steps_per_s']:.4g} cell-steps/s")
     print(f"memory: {rec['bytes_per_cell']:.0f} bytes per cell traced at the end (peak "

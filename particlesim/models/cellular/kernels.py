@@ -7,12 +7,13 @@ One pair pass per step on the shared grid (the 27-cell loop, ``pair_init = cell_
 - repel, for ``r < d``:                  ``v += w_rep (r - d) / d n``   (away from j)
 - attract, for ``d <= r < r_att``:       ``v += w_att (r - d) / d n``   (toward j)
 - the neighbour count and centroid, over ``r < r_nbr`` (for division)
-- the 3 nearest neighbours (:func:`cell_knn3_term`, a k-nearest query with k = 3, written
+- the 3 nearest neighbours (:func:`cell_knn3_push`, a k-nearest query with k = 3, written
   once; ties broken by id, so the choice does not depend on the iteration order), and from
   them the planarity pull ``v += w_plan (r_1 . m) / d m`` along the unit normal ``m`` of the
   plane through the 3 neighbours: toward the plane, zero on it (Klemmt's rule; with
   ``planarity_target = "centroid"`` along the same normal toward the centroid of all the
-  neighbours within r_nbr instead, a smoothing that damps buckling).
+  neighbours within r_nbr instead); the 3 neighbours count only when their triangle is not
+  thin (:data:`CELL_MIN_SIN`).
 
 The motion is overdamped (Klemmt, Lomas): the summed rule velocity ``v`` (length/time) is the
 velocity, ``x += v dt``. Weights are speeds (length/time), lengths in the scene's units.

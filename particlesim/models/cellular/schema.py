@@ -12,6 +12,7 @@ def dims(v):
         raise ValueError(f"must be 2 or 3, got {v!r}")
     return int(v)
 
+
 CELLULAR = {
     # the intended distance between neighbouring cells (the cell diameter)
     "distance": (positive, 1.0),
@@ -23,8 +24,8 @@ CELLULAR = {
     "neighbour_radius": (positive, None),
     "planarity_weight": (nonneg, 0.5),
     # the pull along the normal of the 3 nearest neighbours' plane: toward that plane (Klemmt),
-    # or toward the centroid of all the neighbours (the 3 nearest alone extrapolate the plane
-    # to a cell outside their triangle, which lets a sheet buckle however strong the weight)
+    # or toward the centroid of all the neighbours (the 3 nearest alone extrapolate their plane
+    # to a cell outside their triangle, which does not damp every out-of-plane mode)
     "planarity_target": (choice("plane", "centroid"), "plane"),
     # 2: motion in the xy plane (z velocity zero), for lines; 3: surfaces
     "dims": (dims, 3),

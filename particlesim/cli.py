@@ -488,8 +488,15 @@ def cmd_bench(a):
             argv += ["--repeat", str(a.repeats)]
         rc = bench.main(argv)
         return rc or 0
+    if a.model == "sph":  # 3-D dam break, --n fluid particles (docs/sph.md)
+        from .models.sph.bench import bench_sph, format_sph
+        if a.n <= 0 or a.steps <= 0:
+            return _fail("bench: --n and --steps must be positive")
+        rec = bench_sph(a.n, a.steps, a.backend, a.precision, a.repeats)
+        print(dumps(rec) if a.json else format_sph(rec))
+        return 0
     if a.model != "dem":
-        return _fail(f"bench: unknown case {a.model!r}; available: dem, fountain, boids, vicsek, "
+        return _fail(f"bench: unknown case {a.model!r}; available: dem, fountain, boids, vicsek, sph, "
                      f"{', '.join(_MODEL_BENCHES)}, suite")
     if a.n <= 0 or a.steps <= 0:
         return _fail("bench: --n and --steps must be positive")

@@ -49,8 +49,12 @@ def test_kill_inside_a_frame_write_then_resume_is_bitwise(tmp_path, pause_frame)
     p = subprocess.Popen([sys.executable, "-c", CHILD, str(pause_frame), *args], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, env=env)
     try:
-        line = p.stdout.readline().decode().strip()
-        assert line == "pause", p.stderr.read().decode()
+        # the child may first say that it compiles kernels (a cold cache): read on to "pause"
+        line = ""
+        while line != "pause":
+            raw = p.stdout.readline()
+            assert raw, p.stderr.read().decode()
+            line = raw.decode().strip()
     finally:
         p.send_signal(signal.SIGKILL)
         p.wait()

@@ -27,6 +27,33 @@ import types
 import numba
 
 _FINGERPRINTS = {}
+#: cache writes that failed in this process (a full disk, a file-size limit): the kernels ran,
+#: only the next process compiles them again
+WRITE_FAILURES = []
+
+
+def _tolerate_failed_saves():
+    """A kernel that cannot be saved to the cache (ENOSPC, EFBIG under ``ulimit -f``, a read-only
+    directory) must not fail the run that compiled it: numba's save raises the OSError into the
+    compiling call, which would end a simulation over a cache. Saved or not, the compiled code
+    is in memory; the failure is recorded in :data:`WRITE_FAILURES`."""
+    from numba.core import caching
+
+    if getattr(caching.Cache.save_overload, "_particlesim", False):
+        return
+    orig = caching.Cache.save_overload
+
+    def save_overload(self, sig, data):
+        try:
+            orig(self, sig, data)
+        except OSError as e:
+            WRITE_FAILURES.append(f"{getattr(e, 'filename', None) or getattr(self, '_cache_path', '?')}: {e.strerror or e}")
+
+    save_overload._particlesim = True
+    caching.Cache.save_overload = save_overload
+
+
+_tolerate_failed_saves()
 
 
 def enabled():

@@ -423,8 +423,66 @@ def section_error_control(out):
         "enough substeps that each is below `max_dt_fraction` t_c.", ""])
 
 
+def section_sph_dam_break(out):
+    """SPH dam break (docs/data/sph_dam_break.jsonl, written by ``python -m
+    particlesim.models.sph.study``): the front against Martin & Moyce, error against particle
+    count and against wall time."""
+    recs = read_records(out, "sph_dam_break")
+    if not recs:
+        return ""
+    plt = _plt()
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    ref = recs[0]
+    from ..models.sph.validation import GATE_SHIFT, MARTIN_MOYCE_T, MARTIN_MOYCE_Z
+    ax[0].plot(MARTIN_MOYCE_T, MARTIN_MOYCE_Z, "ko", label="Martin & Moyce 1952")
+    for r in recs:
+        if r["solver"] == "wcsph" and r["particles_across"] in (12, 25, 40) or r["dims"] == 3 and \
+                r["particles_across"] == max(x["particles_across"] for x in recs if x["dims"] == 3):
+            ax[0].plot(r["T"], r["Z"], label=f"{r['dims']}-D {r['solver']}, {r['particles_across']:g} across")
+    ax[0].set(xlim=(0, 3.2), ylim=(1, 4.5), xlabel="T = t sqrt(2g/a)", ylabel="Z = x/a", title="surge front")
+    ax[0].legend(fontsize=7)
+    for dims, mk in ((2, "o"), (3, "s")):
+        rs = sorted((r for r in recs if r["dims"] == dims and r["solver"] == "wcsph"), key=lambda r: r["n_fluid"])
+        if not rs:
+            continue
+        n = [r["n_fluid"] for r in rs]
+        w = [r["wall_s"] for r in rs]
+        e0 = [100 * r["max_error"] for r in rs]
+        e1 = [100 * r["max_error_shifted"] for r in rs]
+        ax[1].loglog(n, e0, mk + "-", label=f"{dims}-D, no shift")
+        ax[1].loglog(n, e1, mk + "--", label=f"{dims}-D, T + {GATE_SHIFT}")
+        ax[2].loglog(w, e0, mk + "-", label=f"{dims}-D, no shift")
+        ax[2].loglog(w, e1, mk + "--", label=f"{dims}-D, T + {GATE_SHIFT}")
+    for a in ax[1:]:
+        a.axhline(10, color="k", lw=0.8, ls=":")
+        a.legend(fontsize=7)
+    ax[1].set(xlabel="fluid particles", ylabel="max |Z - Z_exp| / Z_exp, T in [0.8, 3] (%)",
+              title="error against particle count")
+    ax[2].set(xlabel="wall time (s)", ylabel="max error (%)", title="work-precision")
+    img = _save(fig, out, "sph_dam_break.png")
+    plt.close(fig)
+    rows = [f"| {r['dims']}-D | {r['solver']} | {r['particles_across']:g} | {r['n_fluid']} | "
+            f"{', '.join(f'{100 * e:+.1f}' for e in r['error'])} | {100 * r['max_error']:.1f} | "
+            f"{', '.join(f'{100 * e:+.1f}' for e in r['error_shifted'])} | {100 * r['max_error_shifted']:.1f} | "
+            f"{r['wall_s']:.1f} |" for r in sorted(recs, key=lambda r: (r["dims"], r["solver"], r["n_fluid"]))]
+    return "\n".join([
+        "## SPH dam break: the surge front against Martin & Moyce (1952)", "",
+        "A water column a wide and 2a high (a x 2a x a in 3-D) collapses along the floor of a tank 5a x 2.5a "
+        "(x a), a = 2.25 in, walls of boundary particles, free slip, weakly compressible SPH (cubic spline, "
+        "h = spacing, Tait with c0 = 10 sqrt(2 g 2a), artificial viscosity 0.1, adaptive symplectic steps), "
+        "float64 (`python -m particlesim.models.sph.study`, cases of `particlesim.models.sph.validation`). "
+        "Error: the relative difference of the front Z = x/a from the experiment's at its T = t sqrt(2g/a) "
+        f"in [0.8, 3] ({', '.join(f'{t:g}' for t in ref['T_exp'])}), without and with the gate-opening "
+        f"shift (T + {GATE_SHIFT} for the simulation; the experiment's gate took time to open). Digitisations "
+        "of the experiment differ by about +-3 %. Wall time: the run to T = 3.05 after compilation, "
+        f"{ref['threads']} numba thread(s), on the shared machine.", "",
+        f"![SPH dam break]({img})", "",
+        "| dims | solver | across | fluid | error (%) at each T | max | error (%) with the shift | max | wall (s) |",
+        "|---|---|---|---|---|---|---|---|---|"] + rows + [""])
+
+
 SECTIONS = (section_harmonic, section_restitution, section_precision, section_grid, section_composition,
-            section_vicsek, section_error_control)
+            section_vicsek, section_error_control, section_sph_dam_break)
 
 
 def write_report(out, meta=None):

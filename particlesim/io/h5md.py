@@ -80,9 +80,10 @@ _CHUNK_BYTES = 512 * 1024
 # does not end up with thousands of chunks per frame.
 _MIN_CHUNK_ROWS = 1024
 # Frames per chunk of the per-frame scalar series (step, time, edges, observables):
-# uncompressed, so a frame writes only its own 8 bytes there; large, so the chunk
-# index (a B-tree) gains a node entry rarely.
-_SCALAR_CHUNK = 1024
+# uncompressed, so a frame writes only its own 8 bytes there; 256 frames (2 KiB) so that a
+# file with a dozen observable series starts small (a file-size limit or a short run), while
+# the chunk index (a B-tree) still gains a node entry only every 256 frames.
+_SCALAR_CHUNK = 256
 _GZIP_LEVEL = 1  # per-frame chunks are compressed once; level 1 keeps that cheap
 
 

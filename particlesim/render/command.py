@@ -41,8 +41,9 @@ def add_render_options(p):
                    help="motion blur: streak particles over this time interval (default 0: off)")
     g.add_argument("--motion-blur", action="store_true", default=None,
                    help="streak every particle, not only those of shape 2 (streak)")
-    g.add_argument("--color-by", choices=("height", "speed", "id"),
-                   help="colour particles that have no 'color' field by height, speed or id")
+    g.add_argument("--color-by", choices=("height", "speed", "id", "pressure", "density"),
+                   help="colour particles that have no 'color' field by height, speed, id, or (SPH) pressure "
+                        "or density; boundary particles grey")
     g.add_argument("--no-box", action="store_true", default=None, help="do not draw the box edges")
     g.add_argument("--heading-field", help="per-particle direction field for glyphs "
                                            "(default: 'orientation' or 'heading' if present)")

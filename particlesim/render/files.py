@@ -114,7 +114,9 @@ def _field(data, name, n, comps, path, k):
 
 #: colour ramp for ``color_by`` (linear RGB, evenly spaced from low to high values)
 RAMP = np.array([[0.05, 0.15, 1.0], [0.0, 0.75, 1.0], [0.2, 1.0, 0.3], [1.0, 0.85, 0.05], [1.0, 0.25, 0.05]])
-COLOR_BY = ("height", "speed", "id")
+COLOR_BY = ("height", "speed", "id", "pressure", "density")
+#: the colour of particles a frame marks as ``boundary`` (SPH walls and obstacles) under ``color_by``
+BOUNDARY_COLOR = (0.35, 0.35, 0.38)
 
 
 def ramp(t):
@@ -205,15 +207,28 @@ class FrameSource:
         if shape is None:
             shape = np.array([SHAPES["glyph"] if head is not None else SHAPES["blob"]])
         if col is None and self.color_by is not None and n:
-            col = ramp(self._color_value(pos, vel, data.get("id"), n))
+            col = ramp(self._color_value(pos, vel, data.get("id"), n, data))
+            wall = data.get("boundary")
+            if wall is not None:
+                col[np.asarray(wall) != 0] = BOUNDARY_COLOR
         soa = lambda a: None if a is None else np.ascontiguousarray(np.asarray(a, float).T)  # noqa: E731
         return {"n": n, "pos": soa(pos), "vel": soa(vel), "color": soa(col),
                 "alpha": alpha, "size": np.array([self.size]) if size is None else size,
                 "shape": np.asarray(shape, np.int64), "heading": soa(head),
                 "has_shape": "shape" in data}
 
-    def _color_value(self, pos, vel, ids, n):
+    def _color_value(self, pos, vel, ids, n, data=None):
         """Per-particle value in [0, 1] for ``color_by``."""
+        if self.color_by in ("pressure", "density"):
+            f = (data or {}).get(self.color_by)
+            if f is None:
+                raise RenderError(f"{self.path}: color_by={self.color_by!r} needs a '{self.color_by}' field "
+                                  "(SPH trajectories have one)")
+            f = np.nan_to_num(np.asarray(f, float))
+            wall = (data or {}).get("boundary")
+            live = f if wall is None else f[np.asarray(wall) == 0]
+            lo, top = (np.percentile(live, 1), np.percentile(live, 99)) if len(live) else (0.0, 1.0)
+            return (f - lo) / (top - lo) if top > lo else np.zeros(n)
         if self.color_by == "height":
             h = np.asarray(pos, float) @ self.up
             lo, hi = _box(self.traj)
@@ -225,7 +240,9 @@ class FrameSource:
             if vel is None:
                 raise RenderError(f"{self.path}: color_by='speed' needs a velocity field")
             v = np.linalg.norm(np.nan_to_num(np.asarray(vel, float)), axis=1)
-            top = np.percentile(v, 99) if n else 1.0
+            wall = (data or {}).get("boundary")
+            live = v if wall is None else v[np.asarray(wall) == 0]
+            top = np.percentile(live, 99) if len(live) else 1.0
             return v / top if top > 0 else np.zeros(n)
         ids = np.arange(n) if ids is None else np.asarray(ids)
         return (ids * 0.6180339887498949) % 1.0  # golden-ratio hash: neighbours differ

@@ -125,12 +125,13 @@ def _glass_coords(pts, glass, dims, up):
     return s, rho
 
 
-def in_glass(pts, glass, dims, up):
+def in_glass(pts, glass, dims, up, margin=0.0):
     """Inside the solid of a glass: its wall (inner radius r, thickness t, from the base's
-    underside -t to the rim at height) or its base."""
+    underside -t to the rim at height) or its base; ``margin`` deeper than its surface."""
     _, _, _, r, height, t = (float(x) for x in glass)
     s, rho = _glass_coords(pts, glass, dims, up)
-    return (s >= -t) & (s < height) & (rho < r + t) & ((rho >= r) | (s < 0))
+    e = margin
+    return (s >= -t + e) & (s < height - e) & (rho < r + t - e) & ((rho >= r + e) | (s < -e))
 
 
 def glass_particles(box, dims, dx, glass, up):
@@ -164,23 +165,26 @@ def disc_offsets(direction, radius, dx, dims):
 
 
 def leaked(pts, scene, dims, up):
-    """A boolean per fluid particle: through a wall surface of the box (a reflecting face
-    that has boundary particles) or inside an obstacle's solid."""
+    """A boolean per fluid particle: in a wall, deeper than half a spacing past the surface of
+    the box (a reflecting face that has boundary particles) or of an obstacle's solid, i.e. past
+    the centres of the first layer of boundary particles (a splash may press a fluid particle a
+    little into the half spacing in front of them, as it would against another fluid particle)."""
     box, sph = scene["box"], scene["sph"]
+    e = 0.5 * float(sph["spacing"])
     bad = np.zeros(len(pts), bool)
     lid_axis, lid_side = lid_face(scene, dims)
     for a in walled_axes(box, dims):
-        lo_out = pts[:, a] < box["lo"][a]
-        hi_out = pts[:, a] > box["hi"][a]
+        lo_out = pts[:, a] < box["lo"][a] - e
+        hi_out = pts[:, a] > box["hi"][a] + e
         if a == lid_axis and lid_side == 1:
             hi_out[:] = False
         if a == lid_axis and lid_side == -1:
             lo_out[:] = False
         bad |= lo_out | hi_out
     for s in (sph["spheres"] if sph["spheres"] is not None else ()):
-        bad |= in_sphere(pts, s, dims)
+        bad |= in_sphere(pts, s, dims, shrink=e)
     for g in (sph["glasses"] if sph["glasses"] is not None else ()):
-        bad |= in_glass(pts, g, dims, up)
+        bad |= in_glass(pts, g, dims, up, margin=e)
     return bad
 
 

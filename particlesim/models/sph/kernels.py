@@ -21,7 +21,7 @@ pressure it would feel from more fluid.
 
 Model parameters ``mp`` (real): the SPH_* columns below.
 """
-from ...backend.registry import device, kernel
+from ...backend.registry import device, kernel, reassociable
 
 SPH_H = 0        # kernel length of sph_w / sph_dw (support for Mueller kernels, smoothing length otherwise)
 SPH_SW = 1       # normalisation of the density kernel
@@ -80,6 +80,7 @@ def sph_density_term(acc, k, j, rx, ry, rz, r2, data, mp):
     return acc + mass[j] * sph_w(r2, mp[SPH_H], mp[SPH_SW])  # noqa: F821
 
 
+@reassociable
 @kernel
 def k_sph_density(i, gp, gi, grid, order, data, mp, rho, prs):
     """rho[o] = sum_j m_j W_oj (fluid and boundary neighbours, itself included) and p[o] from
@@ -93,6 +94,54 @@ def k_sph_density(i, gp, gi, grid, order, data, mp, rho, prs):
     r = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
     rho[o] = r
     prs[o] = sph_eos(r, mp)  # noqa: F821
+
+
+@device
+def sph_continuity_init(k, data, mp):
+    return real(0.0)  # noqa: F821
+
+
+@device
+def sph_continuity_term(acc, k, j, rx, ry, rz, r2, data, mp):
+    """The continuity equation's ``m_j v_kj . grad W`` and the delta-SPH diffusion
+    ``delta h c0 2 (rho_j - rho_k) (-dw) V_j`` (Molteni & Colagrossi 2009); data
+    ``(pos, vel, rho, mass, kind)``, boundary particles at rest with the density mirrored."""
+    vel = data[1]
+    rho = data[2]
+    mass = data[3]
+    kind = data[4]
+    f = real(kind[j])  # noqa: F821
+    g = real(1.0) - f  # noqa: F821
+    rk = rho[k]
+    rj = g * rho[j] + f * rk
+    mj = mass[j]
+    dw = sph_dw(r2, mp[SPH_H], mp[SPH_SDW])  # noqa: F821
+    vx = -((vel[0, k] - g * vel[0, j]) * rx + (vel[1, k] - g * vel[1, j]) * ry + (vel[2, k] - g * vel[2, j]) * rz)
+    return acc + mj * dw * vx - mp[SPH_DELTA] * mp[SPH_HAV] * mp[SPH_C0] * real(2.0) * (rj - rk) * dw * mj / rj  # noqa: F821
+
+
+@reassociable
+@kernel
+def k_sph_continuity(i, gp, gi, grid, order, data, mp, drho):
+    """drho[o] = d rho / dt of the fluid particle o of entry i (0 for boundary particles)."""
+    o = grid_owner(order, i)  # noqa: F821
+    kind = data[4]
+    if kind[i] != 0:
+        drho[o] = real(0.0)  # noqa: F821
+        return
+    drho[o] = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+
+
+@kernel
+def k_sph_advance_density(i, rho, drho, kind, ip, mp, prs):
+    """rho[i] += dt drho[i] and its pressure (the symplectic step's density first: the velocities
+    then see the new pressures, so density and velocity take turns, as positions and momenta do)."""
+    if kind[i] != 0:
+        prs[i] = real(0.0)  # noqa: F821
+        return
+    r = rho[i] + ip[0] * drho[i]
+    rho[i] = r
+    prs[i] = sph_eos(r, mp)  # noqa: F821
 
 
 @kernel
@@ -177,6 +226,7 @@ def sph_mueller_term(acc, k, j, rx, ry, rz, r2, data, mp):
             acc[3] + g6 * rx, acc[4] + g6 * ry, acc[5] + g6 * rz, acc[6] + l6)
 
 
+@reassociable
 @kernel
 def k_sph_forces_mueller(i, gp, gi, grid, order, data, mp, acc, drho):
     """acc[:, o] = the acceleration of fluid particle o (entry i) less gravity: pressure,
@@ -255,6 +305,7 @@ def sph_wcsph_term(acc, k, j, rx, ry, rz, r2, data, mp):
     return (acc[0] + c * rx, acc[1] + c * ry, acc[2] + c * rz, acc[3] + d)
 
 
+@reassociable
 @kernel
 def k_sph_forces_wcsph(i, gp, gi, grid, order, data, mp, acc, drho):
     """acc[:, o] (less gravity) and drho[o] = d rho / dt of fluid particle o (entry i)."""
@@ -281,7 +332,8 @@ def k_sph_forces_wcsph(i, gp, gi, grid, order, data, mp, acc, drho):
 
 @kernel
 def k_sph_symplectic(i, pos, vel, acc, kind, rho, drho, cont, ip, bc):
-    """Symplectic Euler: v += dt (a + g), x += dt v (the new v); rho += dt drho (continuity)."""
+    """Symplectic Euler: v += dt (a + g), x += dt v (the new v). The density (continuity) was
+    advanced before the force pass (``k_sph_advance_density``), so ``cont`` is 0 there."""
     if kind[i] != 0:
         return
     dt = ip[0]

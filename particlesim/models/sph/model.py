@@ -59,13 +59,20 @@ def kernel_names(sc):
     return s["kernel"], s["kernel"]
 
 
+#: default kernel length over the spacing: the smallest for which the summed density of a
+#: lattice is rho0 within 1 % in 2-D and 3-D (poly6 at a support of 2 dx is 1.5 % off in 2-D,
+#: Wendland C2 at 2 dx 3.4 %; tests/test_sph.py)
+DEFAULT_H = {"mueller": 2.4, "cubic": 1.0, "wendland": 1.5}
+
+
 def kernel_length(sc):
-    """The ``h`` the kernels take: [sph] h, or 2 x spacing (Mueller, support h) or 1 x spacing
-    (cubic spline and Wendland C2, support 2 h)."""
+    """The ``h`` the kernels take: [sph] h, or :data:`DEFAULT_H` x spacing (Mueller: the support
+    radius; cubic spline and Wendland C2: the smoothing length, support 2 h)."""
     s = sc["sph"]
     if s["h"] is not None:
         return float(s["h"])
-    return (2.0 if s["solver"] == "mueller" else 1.0) * float(s["spacing"])
+    key = "mueller" if s["solver"] == "mueller" else s["kernel"]
+    return DEFAULT_H[key] * float(s["spacing"])
 
 
 def support(sc):
@@ -260,6 +267,7 @@ class SPHModel(Engine):
         rho = np.concatenate([frho, np.full(nb, self.rho0)])
         attrs = ["pos", "vel", "id", "inv_mass", "sph_kind", "sph_mass", "sph_rho", "sph_p", "sph_acc", "sph_drho"]
         self.pc = s["integrator"] == "predictor-corrector"
+        self.integrator = f"{self.solver} {s['integrator']}" + (" adaptive dt" if s["adaptive_dt"] else "")
         if self.pc:
             attrs += ["sph_x0", "sph_v0", "sph_r0"]
         self.state = ParticleState(self.be, self.dtype, max(n, 1), attrs)
@@ -315,11 +323,15 @@ class SPHModel(Engine):
         # -- neighbours ------------------------------------------------------------------------
         skin = float(s["skin"]) if s["skin"] is not None else 0.1 * self.support
         periodic = [b == "periodic" for b in box["boundary"]]
-        self.nlist = scene_list(self.be, self.precision, sc.source, "sph", self.support, skin, box)
+        if self.dims == 2:
+            periodic[2] = False  # the plane: one layer of cells in z, never wrapped
+        self.nlist = scene_list(self.be, self.precision, sc.source, "sph", self.support, skin,
+                                {**box, "boundary": tuple("periodic" if p else "reflect" for p in periodic)})
         self.grid = UniformGrid(self.be, self.kernel_set, box["lo"], box["hi"], self.support + skin, periodic,
                                 s["grid"], s["hash"], self.dtype, max(n, 1), s["max_per_cell"], s["x_split"])
         self.last_dt = self.dt
         self.last_substeps = 0
+        self._amax = float(np.linalg.norm(self.gravity))
         self.passes = 0
         self._boundary_masses()
 
@@ -364,19 +376,31 @@ class SPHModel(Engine):
                            "k_sph_forces_mueller"),
                "wcsph": ({"pair_init": "sph_wcsph_init", "pair_term": "sph_wcsph_term"}, "k_sph_forces_wcsph")}
 
-    def compute_forces(self):
-        """The passes at the current state: density (summation) or pressure (continuity), then
-        accelerations (and d rho / dt) of every fluid particle."""
+    _CONTINUITY = {"pair_init": "sph_continuity_init", "pair_term": "sph_continuity_term"}
+
+    def compute_forces(self, advance_density=False):
+        """The passes at the current state, in one pair-pass block: the density pass (summation:
+        density and pressure; continuity with ``advance_density``: d rho / dt, then the density
+        advanced by dt and its pressure; else the pressure of the carried density), the ghosts'
+        density and pressure refreshed, then the force pass (accelerations, and for WCSPH
+        d rho / dt, of every fluid particle)."""
         st = self.state
         with self.ctx.pair_pass(("vel", "sph_rho")) as reuse:
             again = False
-            if not self.continuity:
-                ks, gp, table, order, data = self.pair_view(
-                    {"pos": st["pos"], "sph_mass": st["sph_mass"], "sph_kind": st["sph_kind"]}, self._DENSITY,
-                    reuse=reuse, timer=self.timer)
+            if not self.continuity or advance_density:
+                if self.continuity:
+                    arrays = {"pos": st["pos"], "vel": st["vel"], "sph_rho": st["sph_rho"], "sph_mass": st["sph_mass"],
+                              "sph_kind": st["sph_kind"]}
+                    bind, name, out = self._CONTINUITY, "k_sph_continuity", (st["sph_drho"],)
+                else:
+                    arrays = {"pos": st["pos"], "sph_mass": st["sph_mass"], "sph_kind": st["sph_kind"]}
+                    bind, name, out = self._DENSITY, "k_sph_density", (st["sph_rho"], st["sph_p"])
+                ks, gp, table, order, data = self.pair_view(arrays, bind, reuse=reuse, timer=self.timer)
                 with self.timer.phase("density"):
-                    ks.launch("k_sph_density", st.n, gp, self.grid.gi, table, order, data, self.mp, st["sph_rho"],
-                              st["sph_p"])
+                    ks.launch(name, st.n, gp, self.grid.gi, table, order, data, self.mp, *out)
+                    if self.continuity:
+                        self.ks.launch("k_sph_advance_density", st.n, st["sph_rho"], st["sph_drho"], st["sph_kind"],
+                                       self.ip, self.mp, st["sph_p"])
                 # the ghosts' sums lack their far neighbours: their owners' values
                 self.ctx.refresh(("sph_rho", "sph_p"))
                 again = True
@@ -408,9 +432,10 @@ class SPHModel(Engine):
 
     def _integrate(self, kernel, *extra):
         st = self.state
+        cont = 1 if (self.continuity and self.pc) else 0
         with self.timer.phase("integrate"):
             self.ks.launch(kernel, st.n, st["pos"], st["vel"], st["sph_acc"], st["sph_kind"], st["sph_rho"],
-                           st["sph_drho"], 1 if self.continuity else 0, self.ip, self.bc, *extra)
+                           st["sph_drho"], cont, self.ip, self.bc, *extra)
 
     def _step_once(self):
         self._emit()
@@ -418,22 +443,26 @@ class SPHModel(Engine):
         left = self.dt
         taken = 0
         while left > 0:
-            self.compute_forces()
             dt = left
             if adaptive:
-                lim = time_step_limit(self.scene, self.max_speed(), self._max_acceleration())
+                # the fastest particle now, the largest acceleration of the last pass
+                lim = time_step_limit(self.scene, self.max_speed(), self._amax)
                 k = max(1, int(math.ceil(left / lim - 1e-9)))
                 dt = left / k
             self._set_dt(dt)
             if self.pc:
+                self.compute_forces()
                 st = self.state
-                pc = (st["sph_x0"], st["sph_v0"], st["sph_r0"])
-                self._integrate("k_sph_predict", *pc)
+                self._integrate("k_sph_predict", st["sph_x0"], st["sph_v0"], st["sph_r0"])
                 self.compute_forces()
                 st = self.state
                 self._integrate("k_sph_correct", st["sph_x0"], st["sph_v0"], st["sph_r0"])
             else:
+                # symplectic Euler: (continuity) density, then velocity, then position
+                self.compute_forces(advance_density=True)
                 self._integrate("k_sph_symplectic")
+            if adaptive:
+                self._amax = self._max_acceleration()
             taken += 1
             self.last_dt = dt
             left = 0.0 if dt >= left * (1 - 1e-12) else left - dt

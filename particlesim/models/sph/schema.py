@@ -41,8 +41,9 @@ SPH = {
     "dims": (integer(2), 3),
     # particle spacing of the fluid lattice (length), required
     "spacing": (positive, None),
-    # kernel length: the support radius of the Mueller kernels (default 2 x spacing), the
-    # smoothing length of the cubic spline and Wendland C2 (support 2 h; default 1 x spacing)
+    # kernel length: the support radius of the Mueller kernels (default 2.4 x spacing), the
+    # smoothing length of the cubic spline (default 1 x spacing) and Wendland C2 (1.5 x), whose
+    # support is 2 h
     "h": (positive, None),
     "kernel": (choice("cubic", "wendland"), "cubic"),
     "rest_density": (positive, 1000.0),
@@ -78,7 +79,7 @@ SPH = {
     # glasses: [x, y, z, inner radius, height, wall thickness], base centre at (x, y, z),
     # open towards -gravity
     "glasses": (number_rows(6, "x, y, z, radius, height, thickness"), None),
-    "hydrostatic_init": (boolean, True),
+    "hydrostatic_init": (boolean, False),
     # neighbours: Verlet list skin (length; default 0.1 x the support; 0: the 27-cell loop)
     "skin": (nonneg, None),
     "grid": (choice("sort", "atomic"), "sort"),

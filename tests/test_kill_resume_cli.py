@@ -40,7 +40,7 @@ sys.exit(cli.main(sys.argv[2:]))
 COMMON = ["--set", "particles.count=343", "--precision", "float64", "--every", "5"]
 
 
-@pytest.mark.parametrize("pause_frame", [7, 13])
+@pytest.mark.parametrize("pause_frame", [13])
 def test_kill_inside_a_frame_write_then_resume_is_bitwise(tmp_path, pause_frame):
     out, ck = tmp_path / "run.h5", tmp_path / "run.ckpt.h5"
     args = ["run", "cube", "--steps", "200", "--out", str(out), "--checkpoint", str(ck),

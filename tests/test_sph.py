@@ -229,3 +229,29 @@ def test_dam_break_front_against_martin_moyce():
     r = validation.dam_break_front(ps.Simulation(_dam_break(2, 16)), t_end=3.05)
     assert r["max_error_shifted"] < 0.10, r
     assert r["max_error"] < 0.25, r
+
+
+def test_checkpoint_resume_is_bitwise(tmp_path):
+    """A resumed dam break (adaptive substeps) continues exactly as the run that wrote it."""
+    sc = _dam_break(2, 8)
+    a = ps.Simulation(sc)
+    a.step(5)
+    a.save_checkpoint(tmp_path / "c.h5")
+    a.step(5)
+    b = ps.Simulation.from_checkpoint(tmp_path / "c.h5")
+    b.step(5)
+    ha, hb = a.host_state(("pos", "vel", "sph_rho", "id")), b.host_state(("pos", "vel", "sph_rho", "id"))
+    for k in ha:
+        assert np.array_equal(ha[k], hb[k]), k
+
+
+def test_akinci_boundary_weights():
+    """``boundary_volume = "akinci"``: one layer of wall particles weighted by rho0 / sum W_bb'
+    (heavier than a lattice site, since a single layer has fewer neighbours)."""
+    sim = ps.Simulation(_dam_break(2, 8, boundary_volume="akinci"))
+    assert sim.layers == 1
+    h = sim.state.to_host(("sph_mass", "sph_kind"))
+    psi = h["sph_mass"][h["sph_kind"] == 1] / sim.mass
+    assert psi.min() > 1.0 and psi.max() < 4.0
+    sim.step(5)
+    assert sim.leaks() == 0

@@ -43,7 +43,9 @@ SPH_HAV = 16     # smoothing length in the artificial viscosity and delta terms
 SPH_WALLV = 17   # viscosity with the boundary: 0 free slip, 1 no slip
 SPH_CLAMP = 18   # 1: negative pressures are clamped to 0
 SPH_GX = 19      # gravity (3): the hydrostatic term of the boundary's mirrored pressure
-SPH_N = 22
+SPH_REP = 22     # strength D of the boundary's short-range repulsion (0: none)
+SPH_R02 = 23     # its range squared, r0^2 (r0 = the spacing)
+SPH_N = 24
 
 
 # -- equations of state -------------------------------------------------------------------
@@ -117,7 +119,8 @@ def sph_continuity_term(acc, k, j, rx, ry, rz, r2, data, mp):
     mj = mass[j]
     dw = sph_dw(r2, mp[SPH_H], mp[SPH_SDW])  # noqa: F821
     vx = -((vel[0, k] - g * vel[0, j]) * rx + (vel[1, k] - g * vel[1, j]) * ry + (vel[2, k] - g * vel[2, j]) * rz)
-    return acc + mj * dw * vx - mp[SPH_DELTA] * mp[SPH_HAV] * mp[SPH_C0] * real(2.0) * (rj - rk) * dw * mj / rj  # noqa: F821
+    diffusion = mp[SPH_DELTA] * mp[SPH_HAV] * mp[SPH_C0] * real(2.0) * (rj - rk) * dw * mj / rj  # noqa: F821
+    return acc + mj * dw * vx - diffusion
 
 
 @reassociable
@@ -187,6 +190,17 @@ def sph_mirror_pressure(pk, rk, rx, ry, rz, mp):
     return p
 
 
+@device
+def sph_wall_repulsion(f, r2, mp):
+    """Monaghan's (1994) boundary force over r: ``f D ((r0/r)^12 - (r0/r)^4) / r^2`` when closer
+    than r0 = the spacing (zero beyond, and zero at r0: a fluid at rest on the lattice feels
+    nothing). Only where pressures are clamped at 0: an under-dense splash then has no pressure
+    for the wall to mirror, and would walk into it."""
+    q = mp[SPH_R02] / (r2 + real(1e-30) * mp[SPH_R02])  # noqa: F821
+    q2 = q * q
+    return f * mp[SPH_REP] * max(q2 * q2 * q2 - q2, real(0.0)) / r2  # noqa: F821
+
+
 # -- pass 2: forces ------------------------------------------------------------------------------
 
 @device
@@ -219,6 +233,7 @@ def sph_mueller_term(acc, k, j, rx, ry, rz, r2, data, mp):
     vx = g * vel[0, j] - vel[0, k]
     vy = g * vel[1, j] - vel[1, k]
     vz = g * vel[2, j] - vel[2, k]
+    cp -= rk * sph_wall_repulsion(f, r2, mp)  # noqa: F821  (divided by rho_k in the kernel)
     wc = g * mj / rj
     g6 = -wc * poly6_dw(r2, h, mp[SPH_SPOLY])  # noqa: F821  (grad c = -g6' r)
     l6 = wc * poly6_lap(r2, h, mp[SPH_SPOLY], mp[SPH_DIM])  # noqa: F821
@@ -300,7 +315,7 @@ def sph_wcsph_term(acc, k, j, rx, ry, rz, r2, data, mp):
         hav = mp[SPH_HAV]
         mu = hav * vx / (r2 + mp[SPH_ETA2])
         piv = -mp[SPH_ALPHA] * mp[SPH_C0] * mu / (real(0.5) * (rk + rj)) * (g + f * mp[SPH_WALLV])  # noqa: F821
-    c = mj * (pij + piv) * dw
+    c = mj * (pij + piv) * dw - sph_wall_repulsion(f, r2, mp)  # noqa: F821
     d = mj * dw * vx - mp[SPH_DELTA] * mp[SPH_HAV] * mp[SPH_C0] * real(2.0) * (rj - rk) * dw * mj / rj  # noqa: F821
     return (acc[0] + c * rx, acc[1] + c * ry, acc[2] + c * rz, acc[3] + d)
 

@@ -318,6 +318,11 @@ class SPHModel(Engine):
         clamp = s["clamp_pressure"] if s["clamp_pressure"] is not None else not self.continuity
         mp[K.SPH_CLAMP] = 1.0 if clamp else 0.0
         mp[K.SPH_GX:K.SPH_GX + 3] = self.gravity
+        # clamped pressures: a short-range wall repulsion as strong as the expected top speed's
+        # kinetic energy (stops a splash within 0.3 spacings of the first layer)
+        vmax = expected_speed(sc)
+        mp[K.SPH_REP] = max(vmax, 0.1 * self.c0) ** 2 if clamp else 0.0
+        mp[K.SPH_R02] = dx * dx
         self.mp = self.be.asarray(mp, self.dtype)
 
         # -- neighbours ------------------------------------------------------------------------
@@ -540,11 +545,15 @@ class SPHModel(Engine):
 
     # -- checkpoints ---------------------------------------------------------------------------------
     def checkpoint_extra(self):
+        # the largest acceleration of the last pass chooses the next adaptive substep: a resumed
+        # run takes the same substeps as the run that wrote the checkpoint
         return {**super().checkpoint_extra(), "sph_next_id": np.array([self.next_id], np.int64),
-                "sph_emitted": np.array(self.emitted + [0], np.int64)}
+                "sph_emitted": np.array(self.emitted + [0], np.int64), "sph_amax": np.array([self._amax])}
 
     def restore_extra(self, extra):
         super().restore_extra(extra)
         if "sph_next_id" in extra:
             self.next_id = int(np.asarray(extra["sph_next_id"])[0])
             self.emitted = [int(x) for x in np.asarray(extra["sph_emitted"])[:len(self.emitted)]]
+        if "sph_amax" in extra:
+            self._amax = float(np.asarray(extra["sph_amax"])[0])

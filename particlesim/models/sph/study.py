@@ -7,7 +7,6 @@ the plot ``docs/img/sph_dam_break.png``, and regenerates ``docs/accuracy.md`` (i
 """
 import argparse
 import json
-import os
 from pathlib import Path
 
 import numba

@@ -289,20 +289,27 @@ class Engine:
         self._energy_ref = (self.step_count, e)
         if not ref:
             return
-        step0, e0 = ref
-        limit = self.scene["scene"]["energy_growth_limit"]
-        # potential energy is measured from the lowest point of the box, so e >= 0 and a
-        # ratio means something
-        if not (e0 > 0 and (e > limit * e0 or not math.isfinite(e))):
+        msg = self._energy_blown(ref, e, self.scene["scene"]["energy_growth_limit"])
+        if msg is None:
             return
-        msg = (f"{self.scene.source}: energy rose from {e0:.4g} to {e:.4g} between steps {step0} and "
-               f"{self.step_count} with no energy source ({self._instability_hint()})")
+        msg = f"{self.scene.source}: {msg} ({self._instability_hint()})"
         if policy == "warn":
             warnings.warn(msg, EnergyWarning, stacklevel=3)
             return
         speed, pid = self.fastest_particle()
         raise EnergyBlowUp(f"{msg}; the fastest particle is id {pid} at speed {speed:.4g} (set [scene] "
                            "energy_check = \"warn\" to run on)")
+
+    def _energy_blown(self, ref, e, limit):
+        """The energy test of :meth:`check_energy`: None while ``e`` is fine, else what went
+        wrong. ``ref``: ``(step, energy)`` of the previous check. Here the growth over one
+        interval: potential energy is measured from the lowest point of the box, so e >= 0 and a
+        ratio means something (a bound system with E < 0, n-body, tests its drift instead)."""
+        step0, e0 = ref
+        if not (e0 > 0 and (e > limit * e0 or not math.isfinite(e))):
+            return None
+        return (f"energy rose from {e0:.4g} to {e:.4g} between steps {step0} and {self.step_count} "
+                "with no energy source")
 
     def check_displacement(self):
         """At each check: the model's test of how far particles move per step (none here)."""

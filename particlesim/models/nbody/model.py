@@ -10,11 +10,10 @@ around the ranks in j-blocks (non-blocking send and receive posted before the bl
 and waited on after it), so every rank sees every body while holding O(N/P) of them.
 """
 import math
-import warnings
 
 import numpy as np
 
-from ...engine import EnergyBlowUp, EnergyWarning, Engine
+from ...engine import Engine
 from ...model_registry import register_model
 from ...state import ParticleState, register_attribute
 from . import kernels as K
@@ -184,30 +183,16 @@ class NBodyModel(Engine):
                 "virial_ratio": 2.0 * k / abs(w) if w else 0.0, "momentum_x": float(p[0]),
                 "momentum_y": float(p[1]), "momentum_z": float(p[2]), "particle_count": float(self.state.n)}
 
-    def check_energy(self):
-        """Stop (or warn) when the total energy, which is negative for a bound system, has moved
-        from its value at the first check reference by more than ``energy_growth_limit - 1``
-        times its magnitude, or is not finite (a close encounter under-resolved by dt and the
-        softening). Collective under MPI."""
-        policy = self.scene["scene"]["energy_check"]
-        if policy == "off":
-            return
-        e = self.total_energy()
+    def _energy_blown(self, ref, e, limit):
+        """The total energy, negative for a bound system, has moved from its value at the first
+        check's reference by more than ``energy_growth_limit - 1`` times its magnitude, or is not
+        finite (a close encounter under-resolved by dt and the softening)."""
         if not getattr(self, "_energy_first", None):
-            self._energy_first = self._energy_ref or (self.step_count, e)
+            self._energy_first = ref
         step0, e0 = self._energy_first
-        self._energy_ref = (self.step_count, e)
-        limit = self.scene["scene"]["energy_growth_limit"]
         if math.isfinite(e) and abs(e - e0) <= (limit - 1.0) * abs(e0):
-            return
-        msg = (f"{self.scene.source}: total energy went from {e0:.6g} at step {step0} to {e:.6g} at step "
-               f"{self.step_count} ({self._instability_hint()})")
-        if policy == "warn":
-            warnings.warn(msg, EnergyWarning, stacklevel=3)
-            return
-        speed, pid = self.fastest_particle()
-        raise EnergyBlowUp(f"{msg}; the fastest body is id {pid} at speed {speed:.4g} (set [scene] "
-                           "energy_check = \"warn\" to run on)")
+            return None
+        return f"total energy went from {e0:.6g} at step {step0} to {e:.6g} at step {self.step_count}"
 
     def _instability_hint(self):
         return ("dt is too large for the closest encounters; reduce [scene] dt or raise "

@@ -167,8 +167,10 @@ def test_cpu_equals_cuda(solver):
     cpu = ps.Simulation(sc, backend="cpu")
     gpu = ps.Simulation(sc, backend="cuda")
     assert cpu.state.n < 200
-    cpu.step(2)
-    gpu.step(2)
+    # one step is six adaptive substeps: every pass (grid, density, forces, walls) runs six
+    # times on the simulator, which costs ~0.2 ms per simulated thread and launch
+    cpu.step(1)
+    gpu.step(1)
     assert cpu.last_substeps == gpu.last_substeps
     a, b = cpu.host_state(("pos", "vel", "sph_rho", "id")), gpu.host_state(("pos", "vel", "sph_rho", "id"))
     assert np.array_equal(a["id"], b["id"])

@@ -95,6 +95,8 @@ class KernelSet:
             ns[name] = target.device(_clone(fn, ns))
         for name, fn in registry.KERNELS.items():
             ns[name] = target.device(_clone(fn, ns))
+        for name, fn in registry.TILE_KERNELS.items():
+            ns[name] = target.device(_clone(fn, ns))
         for alias, name in self.bindings.items():
             if name not in registry.DEVICE and name not in registry.KERNELS:
                 raise KeyError(f"binding {alias!r} -> unknown algorithm {name!r}")
@@ -105,11 +107,19 @@ class KernelSet:
         name = self.bindings.get(name, name)
         lk = self._launchers.get(name)
         if lk is None:
-            body = registry.KERNELS[name]
-            args = list(inspect.signature(body).parameters)[1:]
+            tiled = name in registry.TILE_KERNELS
+            body = registry.TILE_KERNELS[name] if tiled else registry.KERNELS[name]
+            args = list(inspect.signature(body).parameters)[4 if tiled else 1:]
             reassoc = name in registry.REASSOCIABLE
-            digest = cache.kernel_digest(name, self.bindings, self.digest + ("/reassoc" if reassoc else ""))
-            lk = self.target.make_launcher(name, args, self.ns, digest, reassoc)
+            # approximate reciprocals only in float32 builds (registry.approximate)
+            approx = name in registry.APPROXIMATE and self.real == numba.float32
+            digest = cache.kernel_digest(name, self.bindings, self.digest + ("/reassoc" if reassoc else "")
+                                         + ("/approx" if approx else ""))
+            if tiled:
+                lk = self.target.make_tile_launcher(name, args, self.ns, registry.TILE_WIDTH[name], digest,
+                                                    reassoc, approx=approx)
+            else:
+                lk = self.target.make_launcher(name, args, self.ns, digest, reassoc, approx=approx)
             self._launchers[name] = lk
         return lk
 
@@ -117,13 +127,23 @@ class KernelSet:
         """Run kernel body ``name`` for every ``i`` in ``range(n)``."""
         if n <= 0:
             return
+        self._timed_run(name, self.target.run, int(n), args)
+
+    def launch_tiles(self, name, n, src, n_j, *args):
+        """Run tile kernel ``name`` (:func:`registry.tile_kernel`) for every ``i`` in ``range(n)``
+        against the ``n_j`` columns of ``src`` (``(width, >= n_j)``, the run's float type)."""
+        if n <= 0 or n_j <= 0:
+            return
+        self._timed_run(name, self.target.run, int(n), (src, int(n_j)) + tuple(args))
+
+    def _timed_run(self, name, run, n, args):
         lk = self.launcher(name)
         sigs = getattr(lk, "signatures", None)
         if sigs is None or sigs:
-            self.target.run(lk, int(n), args)
+            run(lk, n, args)
             return
         # the launcher's first call compiles it (or loads it from the on-disk cache): timed
         # apart, so a run can report compile time and run time separately
         t = time.perf_counter()
-        self.target.run(lk, int(n), args)
+        run(lk, n, args)
         COMPILE.add(name, time.perf_counter() - t)

@@ -16,9 +16,14 @@ import inspect
 
 DEVICE = {}
 KERNELS = {}
+#: all-pairs tile kernels (see :func:`tile_kernel`): name -> body, and name -> tile width
+TILE_KERNELS = {}
+TILE_WIDTH = {}
 CONSTANTS = {}
 #: kernels whose floating-point sums the CPU compiler may reassociate (see :func:`reassociable`)
 REASSOCIABLE = set()
+#: reassociable kernels whose float32 builds may also use approximate reciprocals (see :func:`approximate`)
+APPROXIMATE = set()
 
 
 def _constants_of(fn):
@@ -31,9 +36,13 @@ def _constants_of(fn):
             CONSTANTS[k] = v
 
 
+def _registered(name):
+    return name in DEVICE or name in KERNELS or name in TILE_KERNELS
+
+
 def device(fn):
     """Register ``fn`` as a device helper callable from other algorithms."""
-    if fn.__name__ in DEVICE or fn.__name__ in KERNELS:
+    if _registered(fn.__name__):
         raise ValueError(f"algorithm {fn.__name__!r} registered twice")
     DEVICE[fn.__name__] = fn
     _constants_of(fn)
@@ -42,7 +51,7 @@ def device(fn):
 
 def kernel(fn):
     """Register ``fn(i, *args)`` as a per-element kernel body."""
-    if fn.__name__ in DEVICE or fn.__name__ in KERNELS:
+    if _registered(fn.__name__):
         raise ValueError(f"algorithm {fn.__name__!r} registered twice")
     params = list(inspect.signature(fn).parameters)
     if not params or params[0] != "i":
@@ -50,6 +59,38 @@ def kernel(fn):
     KERNELS[fn.__name__] = fn
     _constants_of(fn)
     return fn
+
+
+def tile_kernel(width):
+    """Register ``fn(i, tile, m, j0, *args)`` as an all-pairs tile kernel body.
+
+    The body adds to element ``i``'s results the contribution of ``m`` source entries
+    ``j0 .. j0 + m - 1``, whose ``width`` components are ``tile[0:width, 0:m]`` (entry ``j0 + t``
+    in column ``t``). It is launched by ``KernelSet.launch_tiles(name, n, src, n_j, *args)``
+    over ``i in range(n)`` and the columns of a ``(width, n_j)`` source array ``src`` in the
+    run's float type, and each compiler stages the tiles its own way:
+
+    * CPU: ``prange`` over blocks of ``TILE_I`` elements; for each ``TILE_J``-column slice of
+      ``src`` (a view: no copy; it stays in L1 while the block's elements use it) the body runs
+      for every element of the block.
+    * CUDA (GPU Gems 3 ch. 31): each thread of a block loads one column into a shared-memory
+      tile as wide as the block, the block synchronises, every thread runs the body against
+      the whole tile, and synchronises again before the next tile is loaded; a source entry is
+      read from global memory once per block instead of once per element.
+
+    The body must read only ``tile[:, 0:m]`` and may write only element ``i``'s outputs.
+    """
+    def register(fn):
+        if _registered(fn.__name__):
+            raise ValueError(f"algorithm {fn.__name__!r} registered twice")
+        params = list(inspect.signature(fn).parameters)
+        if params[:4] != ["i", "tile", "m", "j0"]:
+            raise ValueError(f"tile kernel body {fn.__name__!r} must take (i, tile, m, j0, ...)")
+        TILE_KERNELS[fn.__name__] = fn
+        TILE_WIDTH[fn.__name__] = int(width)
+        _constants_of(fn)
+        return fn
+    return register
 
 
 def reassociable(fn):
@@ -61,7 +102,23 @@ def reassociable(fn):
     only, and it is still the same for any thread count (each element's arithmetic is fixed
     by the compiled code). Apply it above ``@kernel``.
     """
-    if fn.__name__ not in KERNELS:
+    if fn.__name__ not in KERNELS and fn.__name__ not in TILE_KERNELS:
         raise ValueError(f"reassociable: {fn.__name__!r} is not a registered kernel")
     REASSOCIABLE.add(fn.__name__)
+    return fn
+
+
+def approximate(fn):
+    """Let a reassociable kernel's float32 build use approximate reciprocals and functions too
+    (``fastmath`` flags ``arcp`` and ``afn`` on top of :func:`reassociable`'s).
+
+    LLVM then evaluates ``1 / sqrt(x)`` as the hardware's reciprocal square-root estimate
+    refined by one Newton step (``vrsqrtps`` + FMAs: relative error about 1e-7, within a few
+    float32 ulps) instead of a square root and a division, the two slowest instructions of an
+    all-pairs pass. float64 builds are left exact (the float64 paths promise round-off
+    agreement with a float64 direct sum). Apply it above ``@reassociable``.
+    """
+    if fn.__name__ not in REASSOCIABLE:
+        raise ValueError(f"approximate: {fn.__name__!r} is not a reassociable kernel")
+    APPROXIMATE.add(fn.__name__)
     return fn

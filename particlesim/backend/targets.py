@@ -29,7 +29,10 @@ class CPUTarget:
     #: ``fastmath`` flags of reassociable kernels (registry.reassociable)
     REASSOC_FLAGS = frozenset({"reassoc", "nsz", "contract"})
 
-    def make_launcher(self, name, args, ns, digest=None, reassoc=False):
+    #: added to REASSOC_FLAGS for approximate float32 kernels (registry.approximate)
+    APPROX_FLAGS = frozenset({"arcp", "afn"})
+
+    def make_launcher(self, name, args, ns, digest=None, reassoc=False, approx=False):
         a = ", ".join(args)
         src = (f"def launch_{name}(_n_{', ' if a else ''}{a}):\n"
                f"    for i in prange(_n_):\n"
@@ -40,7 +43,34 @@ class CPUTarget:
         loc = {}
         exec(compile(src, path or f"<particlesim launcher {name}>", "exec"), ns, loc)
         return numba.njit(loc[f"launch_{name}"], parallel=True, error_model="numpy", nogil=True,
-                          cache=path is not None, fastmath=set(self.REASSOC_FLAGS) if reassoc else False)
+                          cache=path is not None, fastmath=self._fastmath(reassoc, approx))
+
+    #: elements per block and source columns per tile of tile kernels (4 x 1024 float32 columns
+    #: are 16 KiB: they stay in L1 while the block's 64 elements use them)
+    TILE_I = 64
+    TILE_J = 1024
+
+    def make_tile_launcher(self, name, args, ns, width, digest=None, reassoc=False, approx=False):
+        a = "".join(f", {x}" for x in args)
+        src = (f"def launch_{name}(_n_, _src_, _nj_{a}):\n"
+               f"    for _b_ in prange((_n_ + {self.TILE_I - 1}) // {self.TILE_I}):\n"
+               f"        _i0_ = _b_ * {self.TILE_I}\n"
+               f"        _i1_ = min(_i0_ + {self.TILE_I}, _n_)\n"
+               f"        for _j0_ in range(0, _nj_, {self.TILE_J}):\n"
+               f"            _m_ = min({self.TILE_J}, _nj_ - _j0_)\n"
+               f"            _tile_ = _src_[:, _j0_:_j0_ + _m_]\n"
+               f"            for i in range(_i0_, _i1_):\n"
+               f"                {name}(i, _tile_, _m_, _j0_{a})\n")
+        path = cache.launcher_path(digest, name, src) if digest else None
+        loc = {}
+        exec(compile(src, path or f"<particlesim tile launcher {name}>", "exec"), ns, loc)
+        return numba.njit(loc[f"launch_{name}"], parallel=True, error_model="numpy", nogil=True,
+                          cache=path is not None, fastmath=self._fastmath(reassoc, approx))
+
+    def _fastmath(self, reassoc, approx):
+        if not reassoc:
+            return False
+        return set(self.REASSOC_FLAGS | (self.APPROX_FLAGS if approx else frozenset()))
 
     def run(self, launcher, n, args):
         launcher(n, *args)
@@ -54,12 +84,14 @@ class CUDATarget:
 
     name = "cuda"
 
-    def __init__(self):
+    def __init__(self, require_device=True):
+        # require_device=False: a target that only compiles (particlesim.backend.ptx_check
+        # builds PTX for real GPUs on a machine without one); launching on it fails
         from numba import cuda
 
         self.cuda = cuda
         self.simulator = bool(int(os.environ.get("NUMBA_ENABLE_CUDASIM", "0")))
-        if not self.simulator and not cuda.is_available():
+        if require_device and not self.simulator and not cuda.is_available():
             raise RuntimeError("backend 'cuda': no CUDA GPU is available "
                                "(set NUMBA_ENABLE_CUDASIM=1 to run on the CUDA simulator)")
         self.threads = 64 if self.simulator else 128
@@ -82,8 +114,8 @@ class CUDATarget:
     def device(self, fn):
         return self.cuda.jit(device=True)(fn)
 
-    def make_launcher(self, name, args, ns, digest=None, reassoc=False):
-        # reassoc is ignored: CUDA's fastmath means approximate division and square roots,
+    def make_launcher(self, name, args, ns, digest=None, reassoc=False, approx=False):
+        # reassoc and approx are ignored: CUDA's fastmath means approximate division and square roots,
         # a different trade; the GPU's sums run in thread order already
         a = ", ".join(args)
         src = (f"def launch_{name}(_n_{', ' if a else ''}{a}):\n"
@@ -92,6 +124,28 @@ class CUDATarget:
                f"        {name}(i{', ' if a else ''}{a})\n")
         loc = {}
         exec(compile(src, f"<particlesim launcher {name}>", "exec"), ns, loc)
+        return self.cuda.jit(loc[f"launch_{name}"])
+
+    def make_tile_launcher(self, name, args, ns, width, digest=None, reassoc=False, approx=False):
+        # the tile is as wide as the block: every thread stages one source column
+        a = "".join(f", {x}" for x in args)
+        T = self.threads
+        src = (f"def launch_{name}(_n_, _src_, _nj_{a}):\n"
+               f"    i = cuda.grid(1)\n"
+               f"    _t_ = cuda.threadIdx.x\n"
+               f"    _tile_ = cuda.shared.array(({width}, {T}), real)\n"
+               f"    for _j0_ in range(0, _nj_, {T}):\n"
+               f"        _j_ = _j0_ + _t_\n"
+               f"        if _j_ < _nj_:\n"
+               f"            for _c_ in range({width}):\n"
+               f"                _tile_[_c_, _t_] = _src_[_c_, _j_]\n"
+               # every thread of the block reaches both barriers: the loop bounds are uniform
+               f"        cuda.syncthreads()\n"
+               f"        if i < _n_:\n"
+               f"            {name}(i, _tile_, min({T}, _nj_ - _j0_), _j0_{a})\n"
+               f"        cuda.syncthreads()\n")
+        loc = {}
+        exec(compile(src, f"<particlesim tile launcher {name}>", "exec"), ns, loc)
         return self.cuda.jit(loc[f"launch_{name}"])
 
     def run(self, launcher, n, args):

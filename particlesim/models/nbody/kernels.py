@@ -12,21 +12,20 @@ float32 state (the binding ``nbody_acc -> nbody_acc_f64``). The j-block may be t
 own arrays (serial; ``self_off = 0``) or another rank's bodies passed around the MPI ring
 (``self_off = NBODY_NO_SELF``: no j is the body itself).
 
-CPU: :func:`k_nbody_field_blocked` takes ``NBODY_BLOCK_I`` i-bodies per element and walks
-the j-bodies in ``NBODY_BLOCK_J``-blocks (16 KiB of float32 positions and masses, kept in L1
-while the i-block reuses them); its inner loop has no branch (the self-exclusion is a
-select and the r^2 floor a max), so with reassociation LLVM vectorises it (float32: 8 lanes
-on AVX2). CUDA: :func:`k_nbody_field`, one thread per body over all j (the shared-memory
-tiles of GPU Gems 3 ch. 31 need block-level primitives the algorithm set does not have).
+One tile kernel, :func:`k_nbody_field`, serves both compilers
+(:func:`particlesim.backend.registry.tile_kernel`). CPU: ``TILE_I`` = 64 i-bodies per element,
+the j-bodies in 1024-column slices (16 KiB of float32 positions and masses, kept in L1 while
+the i-block reuses them); the inner loop has no branch and no select (the body itself is cut
+out of the j-range, the r^2 floor is a max), so with reassociation LLVM vectorises it (float32:
+8 lanes on AVX2), and the float32 build evaluates 1/sqrt as a reciprocal-square-root estimate
+refined by a Newton step (:func:`particlesim.backend.registry.approximate`). CUDA: the GPU Gems 3
+ch. 31 scheme: each block stages a tile of j-bodies (one per thread) in shared memory,
+synchronises, and every thread sums over the tile.
 """
 import math
 
-from ...backend.registry import device, kernel, reassociable
+from ...backend.registry import approximate, device, kernel, reassociable, tile_kernel
 
-#: i-bodies per element of the blocked CPU pass
-NBODY_BLOCK_I = 64
-#: j-bodies per cache block of the blocked CPU pass (4 x 1024 float32 = 16 KiB)
-NBODY_BLOCK_J = 1024
 #: the self offset of a j-block that holds no i-body
 NBODY_NO_SELF = -(1 << 62)
 #: floor of r^2 + eps^2 (length^2): keeps the masked self term finite (0 * finite = 0) when
@@ -47,31 +46,25 @@ def nbody_acc_f64(x):
 
 
 @device
-def nbody_sum(xi, yi, zi, iself, pos_j, mass_j, j0, j1, eps2):
-    """(ax, ay, az, phi) of a body at (xi, yi, zi) from j-bodies j0 .. j1-1 (index ``iself``
-    excluded), in the accumulation type; the pair arithmetic in the run's float type."""
+def nbody_span(xi, yi, zi, xs, ys, zs, ms, eps2):
+    """(ax, ay, az, phi) at (xi, yi, zi) from every j-body of the views xs, ys, zs, ms (all of
+    them: the caller has cut the body itself out), in the accumulation type."""
     ax = nbody_acc(0.0)  # noqa: F821
     ay = nbody_acc(0.0)  # noqa: F821
     az = nbody_acc(0.0)  # noqa: F821
     p = nbody_acc(0.0)  # noqa: F821
     floor = real(NBODY_R2_FLOOR)  # noqa: F821
-    zero = real(0.0)  # noqa: F821
     one = real(1.0)  # noqa: F821
-    # views from 0: the loop index is then provably non-negative, so numba's negative-index
-    # wraparound folds away and the loads are contiguous vector loads, not gathers
-    xs = pos_j[0, j0:j1]
-    ys = pos_j[1, j0:j1]
-    zs = pos_j[2, j0:j1]
-    ms = mass_j[j0:j1]
-    tself = iself - j0
-    for t in range(j1 - j0):
+    # no branch and no select in the loop: LLVM vectorises it (8 float32 lanes on AVX2); the
+    # index runs from 0 over views, so numba's negative-index wraparound folds away and the
+    # loads are contiguous vector loads, not gathers
+    for t in range(xs.shape[0]):
         dx = xs[t] - xi
         dy = ys[t] - yi
         dz = zs[t] - zi
         r2 = max(dx * dx + dy * dy + dz * dz + eps2, floor)
         inv = one / math.sqrt(r2)
-        # a select, not a branch: the loop stays vectorisable
-        w = ms[t] * inv if t != tself else zero
+        w = ms[t] * inv
         w3 = w * inv * inv
         ax += nbody_acc(w3 * dx)  # noqa: F821
         ay += nbody_acc(w3 * dy)  # noqa: F821
@@ -80,36 +73,46 @@ def nbody_sum(xi, yi, zi, iself, pos_j, mass_j, j0, j1, eps2):
     return ax, ay, az, p
 
 
-@reassociable
-@kernel
-def k_nbody_field_blocked(i, pos, n_i, pos_j, mass_j, n_j, self_off, eps2, work):
-    """CPU: work[:, k] += the field at i-bodies k in block i (NBODY_BLOCK_I bodies) from
-    j-bodies 0 .. n_j-1, in NBODY_BLOCK_J-blocks. ``eps2``: softening^2 (length^2)."""
-    e2 = real(eps2)  # noqa: F821
-    i0 = i * NBODY_BLOCK_I
-    i1 = min(i0 + NBODY_BLOCK_I, n_i)
-    for j0 in range(0, n_j, NBODY_BLOCK_J):
-        j1 = min(j0 + NBODY_BLOCK_J, n_j)
-        for k in range(i0, i1):
-            ax, ay, az, p = nbody_sum(pos[0, k], pos[1, k], pos[2, k], k + self_off,  # noqa: F821
-                                      pos_j, mass_j, j0, j1, e2)
-            work[0, k] += ax
-            work[1, k] += ay
-            work[2, k] += az
-            work[3, k] += p
+@device
+def nbody_sum(xi, yi, zi, tself, tile, m, eps2):
+    """(ax, ay, az, phi) of a body at (xi, yi, zi) from the m j-bodies of ``tile`` (rows x, y,
+    z, mass; column ``tself`` is the body itself when 0 <= tself < m and is left out), in the
+    accumulation type; the pair arithmetic in the run's float type."""
+    # the body itself is cut out of the range (two spans around it) rather than masked in
+    # the loop: a select per pair cost 20 % of the pass (measured on this machine)
+    a = m
+    b = m
+    if tself >= 0 and tself < m:
+        a = tself
+        b = tself + 1
+    ax, ay, az, p = nbody_span(xi, yi, zi, tile[0, 0:a], tile[1, 0:a], tile[2, 0:a],  # noqa: F821
+                               tile[3, 0:a], eps2)
+    bx, by, bz, q = nbody_span(xi, yi, zi, tile[0, b:m], tile[1, b:m], tile[2, b:m],  # noqa: F821
+                               tile[3, b:m], eps2)
+    return ax + bx, ay + by, az + bz, p + q
 
 
+@approximate  # float32 CPU: 1/sqrt as vrsqrtps + a Newton step (no vsqrtps, no vdivps)
 @reassociable
-@kernel
-def k_nbody_field(i, pos, n_i, pos_j, mass_j, n_j, self_off, eps2, work):
-    """One body per element (CUDA): work[:, i] += the field at body i from j-bodies 0 .. n_j-1."""
-    e2 = real(eps2)  # noqa: F821
-    ax, ay, az, p = nbody_sum(pos[0, i], pos[1, i], pos[2, i], i + self_off,  # noqa: F821
-                              pos_j, mass_j, 0, n_j, e2)
+@tile_kernel(width=4)
+def k_nbody_field(i, tile, m, j0, pos, self_off, eps2, work):
+    """work[:, i] += the field at body i from the m j-bodies j0 .. j0 + m - 1 of a tile (rows
+    x, y, z, mass); j-body ``i + self_off`` is the body itself. ``eps2``: softening^2
+    (length^2). Launched with ``launch_tiles`` over a packed (4, n_j) source."""
+    ax, ay, az, p = nbody_sum(pos[0, i], pos[1, i], pos[2, i], i + self_off - j0, tile, m,  # noqa: F821
+                              real(eps2))  # noqa: F821
     work[0, i] += ax
     work[1, i] += ay
     work[2, i] += az
     work[3, i] += p
+
+
+@kernel
+def k_nbody_pack(i, pos, mass, src):
+    """src[:, i] = (x, y, z, m) of body i: the packed j-source of a field pass."""
+    for a in range(3):
+        src[a, i] = pos[a, i]
+    src[3, i] = mass[i]
 
 
 @kernel

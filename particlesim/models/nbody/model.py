@@ -64,6 +64,7 @@ class NBodyModel(Engine):
         self.state.set(n, pos=pos, vel=vel, nbody_mass=mass, inv_mass=1.0 / mass,
                        nbody_acc=np.zeros_like(pos), id=ids)
         self._work = {}
+        self._src = None
         self.grid = None
         self.compute_forces()
 
@@ -78,16 +79,22 @@ class NBodyModel(Engine):
         self.ks.launch("k_nbody_zero", self.state.n, w)
         return w
 
-    def _block(self, pos, n_i, pos_j, mass_j, n_j, self_off, work):
-        """work[:, :n_i] += the field at ``pos`` from one j-block (the CPU's blocked pass or one
-        thread per body on CUDA)."""
+    def _block(self, pos, n_i, src, n_j, self_off, work):
+        """work[:, :n_i] += the field at ``pos`` from one packed j-block ``src`` ((4, >= n_j):
+        x, y, z, mass), by the tile kernel (cache blocks on the CPU, shared-memory tiles on CUDA)."""
         if n_i == 0 or n_j == 0:
             return
-        if self.be.name == "cpu":
-            nb = -(-n_i // K.NBODY_BLOCK_I)
-            self.ks.launch("k_nbody_field_blocked", nb, pos, n_i, pos_j, mass_j, n_j, self_off, self.eps2, work)
-        else:
-            self.ks.launch("k_nbody_field", n_i, pos, n_i, pos_j, mass_j, n_j, self_off, self.eps2, work)
+        self.ks.launch_tiles("k_nbody_field", n_i, src, n_j, pos, self_off, self.eps2, work)
+
+    def _packed(self):
+        """The state's bodies as a packed (4, capacity) j-source (x, y, z, mass)."""
+        st = self.state
+        cap = max(st.capacity, 1)
+        src = self._src
+        if src is None or src.shape[1] < cap:
+            src = self._src = self.be.zeros((4, cap), self.dtype)
+        self.ks.launch("k_nbody_pack", st.n, st["pos"], st["nbody_mass"], src)
+        return src
 
     def field(self, key="force", ring=True):
         """The (4, capacity) field of this process's bodies: acceleration (rows 0-2, length/time^2)
@@ -100,7 +107,7 @@ class NBodyModel(Engine):
             if ring and self.ctx.parallel and self.ctx.size > 1:
                 self._ring(work)
             else:
-                self._block(st["pos"], n, st["pos"], st["nbody_mass"], n, 0, work)
+                self._block(st["pos"], n, self._packed(), n, 0, work)
         return work
 
     def _ring(self, work):
@@ -125,7 +132,7 @@ class NBodyModel(Engine):
             m = cur.shape[1]
             if m:
                 blk = cur if be.name == "cpu" else be.asarray(cur)
-                self._block(st["pos"], n, blk[:3], blk[3], m, 0 if s == 0 else K.NBODY_NO_SELF, work)
+                self._block(st["pos"], n, blk, m, 0 if s == 0 else K.NBODY_NO_SELF, work)
             MPI.Request.Waitall(reqs)
             cur = nxt
 

@@ -1,4 +1,6 @@
-"""docs/accuracy.md and its plots (docs/img/*.png), regenerated from the records in docs/data/."""
+"""The work-precision report ``OUT/accuracy.md`` and its plots (``OUT/img/*.png``), regenerated
+from the records in ``OUT/data/`` (OUT: ``out/bench`` by default, ``docs`` with ``--update-docs``;
+see :mod:`particlesim.benchmarks`)."""
 import json
 import math
 from pathlib import Path
@@ -174,9 +176,39 @@ def section_restitution(out):
           "|---|---|---|" + "---|" * len(fr)]
     for e, m, slope, rs in table:
         md.append(f"| {e} | {m} | {slope:.2f} | " + " | ".join(_fmt(r["error"]) for r in rs) + " |")
-    md += ["", "For 1 % restitution accuracy use dt/t_c <= 1/20 with velocity Verlet (the default); "
-           "`[scene] target_dt_over_tc` sets dt from this ratio.", ""]
+    md += ["", restitution_advice(recs), ""]
     return "\n".join(md)
+
+
+def _precision_speed(md_rows):
+    """float32 against float64 throughput at the same dt in this run, as measured (no claim
+    beyond the table's N, threads and load)."""
+    walls = {prec: {r["params"]["dt"]: r["wall_s_min"] for r in rs} for prec, rs, _ in md_rows}
+    common = sorted(set(walls.get("float32", {})) & set(walls.get("float64", {})))
+    if not common:
+        return ""
+    ratios = [walls["float64"][dt] / walls["float32"][dt] for dt in common]
+    n, th = md_rows[0][1][0]["n"], md_rows[0][1][0]["threads"]
+    return (f"Speed in this run (N = {n}, {th} thread(s), under the load stated above): float32's "
+            f"throughput was {min(ratios):.2g} to {max(ratios):.2g} times float64's at the same dt (median "
+            f"{float(np.median(ratios)):.2g}; above 1 means float32 was faster). This suite measures "
+            "accuracy; `docs/performance.md` has the throughput benchmarks of both precisions.")
+
+
+def restitution_advice(recs, method="velocity-verlet"):
+    """The dt/t_c advice, from the measured restitution errors: the largest ratio that met 1 %
+    (and 0.1 %) for every e tried, with ``method``."""
+    es = sorted({r["params"]["e"] for r in recs if r["method"] == method})
+    parts = []
+    for tol in (0.01, 0.001):
+        ds = [_largest_dt_for(recs, e, tol)[method] for e in es]
+        if es and all(ds):
+            parts.append(f"{100 * tol:g} % at dt/t_c <= 1/{round(1 / min(ds))}")
+    if not parts:
+        return f"No dt/t_c tried met 1 % restitution accuracy for every e with {method}."
+    return (f"Measured: {method} (the default) gives the restitution to {' and to '.join(parts)} for every e "
+            f"tried ({', '.join(map(str, es))}); `[scene] target_dt_over_tc` sets dt from this ratio, and "
+            "`[scene] max_dt_fraction` (default 0.05 = 1/20) warns when a step exceeds it.")
 
 
 def section_precision(out):
@@ -237,6 +269,7 @@ def section_precision(out):
                ", ".join(f"{prec} slope {sl:.2f}" for prec, _, sl in md_rows) +
                " (fit over all dt). Lower than velocity Verlet's 2 on the isolated collision: thousands of "
                "contacts open and close between steps and against the clamping walls, each a first-order event."]
+        md += ["", _precision_speed(md_rows)]
         md += ["", f"float32 rounding moves the particles by at most {_fmt(worst)} radii RMS over this run, "
                "far below the time-step error at every dt tried: at these step sizes float32 gives the "
                "float64 answer, at the speed shown. The rounding error grows as collisions amplify it "
@@ -485,6 +518,29 @@ SECTIONS = (section_harmonic, section_restitution, section_precision, section_gr
             section_vicsek, section_error_control, section_sph_dam_break)
 
 
+def load_sentence(meta):
+    """The machine's load during the run, as measured (``os.getloadavg`` before the run, after
+    each case and after the run) against the cores available to the suite, in one sentence."""
+    before, after = meta.get("loadavg_before"), meta.get("loadavg_after")
+    cores = meta.get("cores_available") or meta.get("machine", {}).get("cpu_count")
+    if not before or not after or not cores:
+        return "load: not recorded"
+    per_case = list(meta.get("case_load", {}).values())
+    peak = max([before[0], after[0], *per_case])
+    threads = int(meta.get("threads", 1))
+    text = (f"load: one-minute load average {before[0]:.2f} before the run, {after[0]:.2f} after it"
+            + (f" (highest {peak:.2f}, sampled after each case)" if per_case else "")
+            + f" on {cores} core(s) available; the suite itself keeps up to {threads} thread(s) busy")
+    if peak > cores:
+        return (text + f". The load exceeded the cores by up to {peak - cores:.1f}: other processes "
+                "competed for them, so the absolute times are pessimistic and noisy (compare methods "
+                "within a plot, not across runs); the errors are unaffected.")
+    if peak > threads + 0.5:
+        return (text + f". Other processes added up to {peak - threads:.1f} of load, within the cores "
+                "available: timings may be somewhat noisy.")
+    return text + ". Nothing else of note ran: the timings are of an otherwise idle machine."
+
+
 def write_report(out, meta=None):
     """Regenerate ``<out>/accuracy.md`` (and its plots) from ``<out>/data/*.jsonl``."""
     out = Path(out)
@@ -494,21 +550,18 @@ def write_report(out, meta=None):
     meta = meta or {}
     m = meta.get("machine", {})
     head = ["# Accuracy and speed: work-precision report", "",
-            "Generated by `make bench` (`python -m particlesim.benchmarks`); do not edit by hand. Every "
-            "number below comes from the records in `docs/data/*.jsonl` (one JSON object per run: method, "
+            "Generated by `python -m particlesim.benchmarks` (`make bench` writes it to `out/bench/`; "
+            "`--update-docs` to `docs/`); do not edit by hand. Every "
+            "number below comes from the records in `data/*.jsonl` beside this file (one JSON object per run: method, "
             "parameters, error, wall time min and median after JIT warm-up, steps, N, backend, precision, "
             "threads).", "",
             f"- machine: {m.get('cpu', '?')}, {m.get('cpu_count', '?')} cores, CPU backend "
             f"(numba {m.get('numba', '?')}; timings with {meta.get('threads', 1)} numba thread(s) for the "
             "many-particle cases, 1 for the cases with a handful of particles; `--threads K` changes it)",
-            f"- load average before / after: {meta.get('loadavg_before')} / {meta.get('loadavg_after')}",
+            f"- {load_sentence(meta)}",
             f"- suite wall time: {meta.get('total_s', 0):.0f} s (including JIT compilation), "
             f"{'quick mode' if meta.get('quick') else 'full mode'}; cases: {', '.join(meta.get('cases', []))}",
             ""]
-    if meta.get("shared"):
-        head += ["**The timings were taken while other jobs (other engineers' test runs) shared the two "
-                 "cores**: absolute times are pessimistic and noisy (compare methods within a plot, not "
-                 "across runs); the errors are unaffected.", ""]
     if meta.get("failures"):
         head += ["Cases that failed in this run:", ""] + [f"- {k}: {v}" for k, v in meta["failures"].items()] + [""]
     body = [s(out) for s in SECTIONS]

@@ -11,6 +11,7 @@ One file holds one run::
     /particles/<group>/id/{step, time, value (frames, N) int64, fill value -1}
     /particles/<group>/<extra>/{step, time, value (frames, N[, k])}
     /observables/<name>/{step, time, value (frames,)}
+    /observables/dt/{step, time, value (frames,)}                  time since the previous frame
     /parameters/particlesim/scene_toml                              scene text
 
 N is the particle capacity. A frame with fewer live particles pads the remaining rows
@@ -48,6 +49,17 @@ The files open in MDAnalysis (fixed particle count only)::
     u = MDAnalysis.Universe.empty(n_atoms, trajectory=True)
     u.load_new(path, format="H5MD", convert_units=False)
 
+MDAnalysis's H5MD reader has no notion of a frame interval of its own: its ``ts.dt`` is
+``ts.data["dt"]``, which it fills, like every observable, from ``/observables/dt/value[frame]``
+(without it, it warns "Reader has no dt information, set to 1.0 ps"). The writer therefore
+keeps ``/observables/dt``: the time between a frame and the one before it (frame 0 takes the
+interval to frame 1; the series is created with the second frame, so a one-frame file has
+none). A caller's own observable named ``dt`` (SPH's step size) is stored as ``step_dt``.
+:attr:`Trajectory.observable_names` leaves ``dt`` out (it is bookkeeping, not a measurement);
+``Trajectory.observable("dt")`` reads it. MDAnalysis draws the box from the origin, to
+``box/edges``; positions are the simulation's own (in ``[lo, hi]``, ``lo`` in the box attribute
+``particlesim_lo``): translate by ``-lo`` to put them inside the box it draws.
+
 This module depends on numpy, h5py and the standard library only.
 """
 import errno
@@ -72,6 +84,10 @@ STEP_FILL = np.iinfo(np.int64).min
 _BOUNDARY_KINDS = ("periodic", "reflect", "open")
 _VECTOR_FIELDS = ("position", "velocity")
 _RESERVED = frozenset(("box", "id", "position", "velocity", "step", "time"))
+# The observable that MDAnalysis reads as the frame interval (ts.dt), and the name a caller's
+# own "dt" observable is stored under instead (see the module docstring).
+FRAME_INTERVAL = "dt"
+STEP_DT = "step_dt"
 # Bytes per chunk of a per-particle value (one frame, part of the particle axis): big
 # enough that a frame is a few large writes, small enough that a frame with few live
 # particles writes few bytes (unwritten chunks read as the fill value).
@@ -307,6 +323,7 @@ class TrajectoryWriter:
             self._capacity = n_capacity
             self._n_frames = 0
             self._last_step = None
+            self._last_time = None
             self._lo, self._edges = lo, hi - lo
             # position owns the step/time datasets; every other element links to them.
             pos = grp.create_group("position")
@@ -336,7 +353,8 @@ class TrajectoryWriter:
                 n_keep = int(np.searchsorted(traj.steps, int(truncate), side="right"))
             last_step = int(traj.steps[n_keep - 1]) if n_keep else None
             obs_keep = {}
-            for name in traj.observable_names:
+            interval = [FRAME_INTERVAL] if f"observables/{FRAME_INTERVAL}" in traj._file else []
+            for name in [*traj.observable_names, *interval]:
                 # samples after the last kept frame belong to dropped frames
                 steps = traj.observable(name)[0]
                 obs_keep[name] = (0 if last_step is None else
@@ -408,6 +426,7 @@ class TrajectoryWriter:
                     ds.resize(obs_keep.get(name, 0), axis=0)
         self._n_frames = n_keep
         self._last_step = int(self._step[n_keep - 1]) if n_keep else None
+        self._last_time = float(self._time[n_keep - 1]) if n_keep else None
         self._capacity = self._elements["position"].shape[1]
         f.flush()
 
@@ -513,7 +532,9 @@ class TrajectoryWriter:
         observables : dict of str to float, optional
             Scalars written to ``/observables/<name>/{step,time,value}`` (value shape
             (samples,)). MDAnalysis indexes observables by frame number, so give every
-            observable at every frame if the file is meant for it.
+            observable at every frame if the file is meant for it. ``dt`` is the
+            writer's own (the time since the previous frame, see the module docstring):
+            a ``dt`` given here is stored as ``step_dt``.
         extra : dict of str to array_like, optional
             Per-particle arrays of shape (n,) or (n, k), e.g. ``"color"``,
             ``"orientation"``, written as ``particles/<group>/<name>`` and padded like
@@ -576,13 +597,23 @@ class TrajectoryWriter:
         for name, v in (observables or {}).items():
             if not name or "/" in name:
                 raise ValueError(f"invalid observable name {name!r}")
-            obs[name] = float(v)
+            obs[STEP_DT if name == FRAME_INTERVAL else name] = float(v)
+        have = (self._observables[FRAME_INTERVAL][2].shape[0] if FRAME_INTERVAL in self._observables
+                else 0)
+        first_dt = False
+        if self._last_time is not None and (have == self._n_frames or (have == 0 and self._n_frames == 1)):
+            # the second frame starts the series with a sample for the first one too, so that it
+            # has a value at every frame (MDAnalysis indexes observables by frame); a file
+            # appended to whose series does not match its frames (written before it existed)
+            # stays without it
+            first_dt = have == 0
+            obs[FRAME_INTERVAL] = time - self._last_time
         try:
-            self._write(step, time, n, data, new_extra, obs)
+            self._write(step, time, n, data, new_extra, obs, first_dt)
         except OSError as e:
             raise self._fail(e, step) from None
 
-    def _write(self, step, time, n, data, new_extra, obs):
+    def _write(self, step, time, n, data, new_extra, obs, first_dt=False):
         f = self._file
         # Structure changes (rare) are flushed on their own, before any frame data.
         if n > self._capacity or new_extra or any(o not in self._observables for o in obs):
@@ -620,17 +651,20 @@ class TrajectoryWriter:
         for name, value in obs.items():
             ds = self._observables[name][2]
             j = ds.shape[0]
-            ds.resize(j + 1, axis=0)
-            ds[j] = value
+            # a new frame-interval series also takes the first frame's sample (see write_frame)
+            rows = 2 if (first_dt and name == FRAME_INTERVAL) else 1
+            ds.resize(j + rows, axis=0)
+            ds[j:j + rows] = value
         f.flush()
         # Phase 2: publish the frame. step goes last: its length (and the fill value in
         # an unwritten slot) is what readers count complete frames by.
         for name in obs:
-            for ds, v in ((self._observables[name][1], time),
-                          (self._observables[name][0], step)):
+            for ds, v, v0 in ((self._observables[name][1], time, self._last_time),
+                              (self._observables[name][0], step, self._last_step)):
                 j = ds.shape[0]
-                ds.resize(j + 1, axis=0)
-                ds[j] = v
+                vals = [v0, v] if (first_dt and name == FRAME_INTERVAL) else [v]
+                ds.resize(j + len(vals), axis=0)
+                ds[j:j + len(vals)] = vals
         self._time.resize(k + 1, axis=0)
         self._time[k] = time
         self._step.resize(k + 1, axis=0)
@@ -638,6 +672,7 @@ class TrajectoryWriter:
         f.flush()
         self._n_frames = k + 1
         self._last_step = step
+        self._last_time = time
 
     def _fail(self, exc, step):
         """Freeze the file after a failed write and return the OSError to raise.
@@ -1018,9 +1053,10 @@ class Trajectory:
 
     @property
     def observable_names(self):
-        """Names under ``/observables``, sorted."""
+        """Names under ``/observables``, sorted, less the frame interval ``dt`` (the writer's
+        bookkeeping for MDAnalysis, see the module docstring; ``observable("dt")`` reads it)."""
         obs = self._file.get("observables")
-        return sorted(obs) if isinstance(obs, h5py.Group) else []
+        return sorted(n for n in obs if n != FRAME_INTERVAL) if isinstance(obs, h5py.Group) else []
 
     @property
     def scene_text(self):

@@ -532,7 +532,7 @@ class SPHModel(Engine):
         obs = {"particle_count": float(self.state.n), "fluid_count": float(nf),
                "fluid_mass": float(nf * self.mass), "kinetic_energy": float(0.5 * self.mass * v2.sum()),
                "leaks": float(np.count_nonzero(geo.leaked(h["pos"], self.scene, self.dims, self.up))),
-               "dt": float(self.last_dt), "substeps": float(self.last_substeps)}
+               "substep_dt": float(self.last_dt), "substeps": float(self.last_substeps)}
         if nf:
             obs.update(density_max=float(rho.max() / self.rho0), density_mean=float(rho.mean() / self.rho0),
                        front_x=float(h["pos"][:, 0].max()), speed_max=float(math.sqrt(v2.max())))

@@ -197,8 +197,22 @@ SCHEMA = {
     "output": {
         "path": (string, None),
         "every": (integer(1), 100),
+        # how an MPI run writes frames and checkpoints (particlesim/io/perrank.py, docs/mpi.md)
+        "layout": (lambda v: _output_layout(v), "gathered"),
     },
 }
+
+
+def _output_layout(v):
+    """``[output] layout``: "gathered", "per-rank", "auto" or "mpio" (which needs an h5py built
+    with MPI: asked for without it, the scene is refused here, in one line)."""
+    v = choice("gathered", "per-rank", "auto", "mpio")(v)
+    if v == "mpio":
+        import h5py
+        if not h5py.get_config().mpi:
+            raise ValueError(f"'mpio' needs h5py built against a parallel HDF5 (h5py {h5py.__version__} "
+                             f"here has get_config().mpi = False); use 'per-rank'")
+    return v
 
 def _above_one(v):
     v = _num(v)
@@ -289,6 +303,20 @@ class Scene:
     @property
     def name(self):
         return self.sections["scene"]["name"]
+
+    @classmethod
+    def from_dict(cls, raw, source="<dict>", overrides=()):
+        """A scene built in Python, validated exactly as a file is.
+
+        ``raw``: section -> key -> value, an array-of-tables section (``[[emitters]]``) as a list
+        of dicts; NumPy arrays and scalars and tuples are taken as the lists and numbers they
+        hold. It is written as TOML and read back through :func:`scene_from_text`, so defaults,
+        ``overrides`` (``section.key=value``, as ``--set``) and every error (one line naming
+        ``source``, section and key) are those of a scene file, and the Scene's ``text``
+        rebuilds it (checkpoints, trajectories). A key set to None is refused (TOML has no
+        null: leave the key out for its default).
+        """
+        return scene_from_text(_dict_text(raw, source), source, overrides)
 
 
 def builtin_scenes():
@@ -398,6 +426,29 @@ def to_toml(raw):
                 lines.append(f"{json.dumps(str(k))} = {_toml_value(v)}")
             lines.append("")
     return "\n".join(lines)
+
+
+def _dict_text(raw, source):
+    """The TOML text of a scene dict (for :meth:`Scene.from_dict`); SceneError for what a file
+    could not hold."""
+    if not isinstance(raw, dict):
+        raise SceneError(source, None, None, f"a scene is a dict of sections, got {type(raw).__name__}")
+    for sec, body in raw.items():
+        entries = body if isinstance(body, list) else [body]
+        if not all(isinstance(e, dict) for e in entries):
+            raise SceneError(source, sec, None, "must be a dict (a table) or a list of dicts (an array of tables)")
+        for k, entry in enumerate(entries):
+            where = f"{sec} #{k}" if isinstance(body, list) else sec
+            for key, v in entry.items():
+                if v is None:
+                    raise SceneError(source, where, key, "is None, which a scene cannot hold (leave the key "
+                                                         "out for its default)")
+                try:
+                    _toml_value(v)
+                except TypeError as e:
+                    raise SceneError(source, where, key, str(e)) from None
+    return to_toml({sec: [dict(e) for e in body] if isinstance(body, list) else body
+                    for sec, body in raw.items()})
 
 
 def _model_of(raw, source):

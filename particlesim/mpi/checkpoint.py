@@ -1,5 +1,8 @@
 """Checkpoints under MPI: one file in the serial layout (plus ``/mpi``), written by rank 0.
 
+(With ``[output] layout = "per-rank"`` every rank writes its own file instead and rank 0 a small
+manifest: :mod:`particlesim.io.perrank`; :func:`load` recognises either and dispatches.)
+
 :func:`save` gathers every attribute of every rank's *owned* particles to rank 0 with
 ``Gatherv`` (byte-exact NumPy buffers, no pickling), in rank order and in each rank's array
 order, together with the per-rank counts, the slab boundaries and each rank's grid state.
@@ -28,6 +31,7 @@ import numpy as np
 
 from ..checkpoint import CheckpointError, apply_grid_state, check_state, grid_state, read, scene_of, write
 from ..state import ATTRIBUTES
+from ..io.perrank import is_per_rank
 from .decomposition import uniform_bounds
 
 
@@ -141,7 +145,9 @@ def load(path, backend="cpu", comm=None, **kw):
     contents, meta, err = None, None, None
     if comm.rank == 0:
         try:
-            contents = read(path)
+            contents = read(path, arrays=False)
+            if not is_per_rank(contents):   # a per-rank manifest: each rank reads its part below
+                contents = read(path)
             # what every rank needs (small): not the particle arrays, not the per-particle rows
             meta = {k: v for k, v in contents.items() if k != "state"}
             if meta["mpi"] is not None:
@@ -156,7 +162,11 @@ def load(path, backend="cpu", comm=None, **kw):
         substeps = "auto"
     par = MPISimulation(scene_of(meta), backend=backend, precision=meta["precision"], comm=comm,
                         substeps=substeps, **kw)
-    restore(par, contents, meta)
+    if is_per_rank(meta):
+        from ..io.perrank import restore_checkpoint
+        restore_checkpoint(par, meta)    # [output] layout = "per-rank" (particlesim.io.perrank)
+    else:
+        restore(par, contents, meta)
     return par
 
 
@@ -218,7 +228,16 @@ def restore(par, c, meta):
         else:
             comm.Scatterv(None, recv, root=0)
         local[name] = recv
-    st.set(int(counts[rank]), **local)
+    _finish_restore(par, local, int(counts[rank]), meta, same)
+
+
+def _finish_restore(par, local, n, meta, same):
+    """The end of a restore, on every rank: this rank's ``n`` particles (``local``: name -> host
+    array), a balance when the layout is new, the shared run state and this rank's grid."""
+    comm, size = par.comm, par.size
+    sim, st = par.sim, par.sim.state
+    m = meta["mpi"]
+    st.set(n, **local)
     par.n_owned = st.n
     if not same and size > 1 and par.settings["balance"]:
         par.rebalance(force=False)
@@ -233,8 +252,8 @@ def restore(par, c, meta):
     if par._g0 is not None:
         par._make_grid()
         if same:
-            apply_grid_state(sim, {"build": "sort" if int(m["grid_sort"][rank]) else par._g0["build"],
-                                   "max_per_cell": int(m["max_per_cell"][rank])})
+            apply_grid_state(sim, {"build": "sort" if int(m["grid_sort"][comm.rank]) else par._g0["build"],
+                                   "max_per_cell": int(m["max_per_cell"][comm.rank])})
         else:
             apply_grid_state(sim, meta["grid"])
     par.n_owned = st.n
@@ -267,6 +286,13 @@ def open_resume_writer(par, path):
     """The trajectory of a resumed run, appended after the checkpoint's step (frames written
     after it, before a crash, are dropped): rank 0 opens it, other ranks get a stand-in. Collective."""
     from .driver import _NullWriter
+    layout = par.output_layout()
+    if layout == "mpio":
+        raise ValueError(f"{path}: [output] layout = 'mpio': a trajectory written through the mpio driver is "
+                         f"not resumed (use 'per-rank', whose resume starts a new segment)")
+    if layout == "per-rank":
+        from ..io.perrank import PerRankWriter
+        return PerRankWriter(par, path, resume=True)   # a new segment of rank files
     total = par.n
     if par.rank != 0:
         return _NullWriter()

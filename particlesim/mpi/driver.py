@@ -408,10 +408,22 @@ class MPISimulation:
     # -- checkpoints (particlesim.mpi.checkpoint) -------------------------------------------------
     def save_checkpoint(self, path):
         """Gather every rank's particles to rank 0, which writes the serial checkpoint layout plus
-        ``/mpi`` (atomically); returns on every rank once the file is complete. Collective."""
+        ``/mpi`` (atomically); returns on every rank once the file is complete. Collective.
+        With ``[output] layout = "per-rank"`` (or "auto" above its size, or "mpio") every rank
+        writes its own file in parallel and rank 0 a small manifest (particlesim.io.perrank)."""
         from . import checkpoint
-        checkpoint.save(self, path)
+        if self.output_layout() != "gathered":
+            from ..io import perrank
+            perrank.save_checkpoint(self, path)
+        else:
+            checkpoint.save(self, path)
         self.sim._after_checkpoint()
+
+    def output_layout(self):
+        """The layout this run writes ("gathered", "per-rank" or "mpio"; ``[output] layout``,
+        "auto" resolved by the particle count). Collective."""
+        from ..io.perrank import resolve_layout
+        return resolve_layout(self.scene, self.size, self.n)
 
     @classmethod
     def from_checkpoint(cls, path, backend="cpu", comm=None, **kw):
@@ -422,7 +434,15 @@ class MPISimulation:
 
     # -- output ------------------------------------------------------------------------------------
     def open_writer(self, path, overwrite=False):
-        """Rank 0: the serial TrajectoryWriter; other ranks: a stand-in. Collective."""
+        """Rank 0: the serial TrajectoryWriter; other ranks: a stand-in. Collective.
+        ``[output] layout = "per-rank"``: every rank's :class:`~particlesim.io.perrank.PerRankWriter`."""
+        layout = self.output_layout()
+        if layout == "mpio":
+            from ..io.perrank import MpioWriter
+            return MpioWriter(self, path, overwrite=overwrite)
+        if layout == "per-rank":
+            from ..io.perrank import PerRankWriter
+            return PerRankWriter(self, path, overwrite=overwrite)
         total = self.n
         if self.rank != 0:
             return _NullWriter()
@@ -433,6 +453,9 @@ class MPISimulation:
         """Gather every attribute to rank 0 (sorted by id) and let the model write its serial frame
         (after the collective NaN/Inf check: no rank writes or gathers a non-finite frame)."""
         self.sim.check_finite()
+        if getattr(writer, "per_rank", False):
+            writer.write_frame(self)   # every rank writes its id block (particlesim.io.perrank)
+            return
         full = self.gather()
         self._sum_last()
         if self.rank == 0:

@@ -10,12 +10,15 @@ import numpy as np
 from .. import rng
 from ..scene import INITS, SceneError, available_memory, choice, integer, nonneg, positive, vec3, vec3_list
 
+#: the starts: INITS, and "fcc" (face-centred cubic sites in the region, the densest packing)
+PARTICLE_INITS = tuple(INITS) + tuple(i for i in ("fcc",) if i not in INITS)
+
 SECTION = {
-    "count": (integer(1), None),
+    "count": (integer(0), None),
     "radius": (positive, None),
     "density": (positive, None),
     "mass": (positive, None),
-    "init": (choice(*INITS), "lattice"),
+    "init": (choice(*PARTICLE_INITS), "lattice"),
     "positions": (vec3_list, None),
     "velocities": (vec3_list, None),
     "velocity": (vec3, [0.0, 0.0, 0.0]),
@@ -23,16 +26,44 @@ SECTION = {
     "jitter": (nonneg, None),
     "region_lo": (vec3, None),
     "region_hi": (vec3, None),
+    "overlap": (choice("reject", "allow"), "reject"),
+}
+
+#: one line per key (units: the scene's); the key tables of the docs are made from these
+HELP = {
+    "count": "number of particles (0 only with a DEM [[pour]], which brings them)",
+    "radius": "sphere radius (required)",
+    "density": "mass density: mass = density 4/3 pi r^3 (give density or mass; default density 1)",
+    "mass": "mass of each particle (give mass or density)",
+    "init": "the start: 'lattice' (a cube of sites, x fastest), 'random' (uniform in the region; for DEM "
+            "spheres without overlap, up to 25 % of the region's volume), 'fcc' (face-centred cubic sites, "
+            "a random subset when count is below the site count; up to 74 %), 'explicit' (positions)",
+    "positions": "centres, one [x, y, z] per particle (init = 'explicit')",
+    "velocities": "initial velocities, one [vx, vy, vz] per particle (default: velocity)",
+    "velocity": "initial velocity of every particle",
+    "spacing": "lattice / fcc nearest-neighbour spacing (default 2 radius)",
+    "jitter": "random displacement, at most this per axis, of lattice and fcc sites (default 0.01 radius "
+              "for lattice; for fcc the most that cannot make an overlap)",
+    "region_lo": "lower corner of the centres' start region (default: box lo + radius)",
+    "region_hi": "upper corner of the centres' start region (default: box hi - radius)",
+    "overlap": "DEM init = 'random': 'reject' places no sphere on another (the default), 'allow' keeps "
+               "the plain uniform draw (overlaps are then warned about)",
 }
 
 #: bytes per particle the largest particle layout needs, for the memory check
 BYTES_PER_PARTICLE_MAX = 8 * (3 * 3 + 2) + 8 + 8 * 4 * 3
 
 
-def check_particles(sc):
-    """Cross-checks of ``[particles]`` against the box (raise SceneError)."""
+def check_particles(sc, spheres=False, allow_empty=False):
+    """Cross-checks of ``[particles]`` against the box (raise SceneError).
+
+    ``spheres``: the particles are solid spheres (DEM), so a random start must be placed
+    without overlap and its count must fit; ``allow_empty``: ``count = 0`` is allowed (the
+    model brings particles later, a DEM ``[[pour]]``)."""
     src = sc.source
     box, p = sc["box"], sc["particles"]
+    if p["count"] == 0 and not allow_empty:
+        raise SceneError(src, "particles", "count", "must be >= 1 (0 only with a DEM [[pour]])")
     if p["radius"] is None:
         raise SceneError(src, "particles", "radius", "is required")
     if p["mass"] is not None and p["density"] is not None:
@@ -63,8 +94,27 @@ def check_particles(sc):
         raise SceneError(src, "particles", "count", f"{p['count']} particles need about "
                                                     f"{need / 2**30:.1f} GiB, more than the "
                                                     f"{avail / 2**30:.1f} GiB available")
-    if p["init"] != "explicit":
+    if p["init"] != "explicit" and p["count"]:
         _check_start_region(sc)
+    if p["count"] and p["init"] == "fcc":
+        from .dem.insertion import fcc_sites
+        lo, hi = _start_region(p, box)
+        if np.all(hi >= lo):
+            sites = len(fcc_sites(lo, hi, _spacing(p)))
+            if p["count"] > sites:
+                from .dem.insertion import fcc_start
+                fcc_start(src, p["count"], p["radius"], lo, hi, _spacing(p), 0.0, 0, [])  # raises, naming count
+    if spheres and p["count"] and p["init"] == "random" and p["overlap"] == "reject":
+        from .dem.insertion import RANDOM_LIMIT, _too_dense, region_fraction
+        lo, hi = _start_region(p, box)
+        frac, dims = region_fraction(p["count"], p["radius"], lo, hi)
+        if np.all(hi >= lo) and frac > RANDOM_LIMIT.get(dims, 0.0):
+            raise SceneError(src, "particles", "count",
+                             _too_dense(p["count"], p["radius"], frac, dims, RANDOM_LIMIT.get(dims, 0.0)))
+
+
+def _spacing(p):
+    return p["spacing"] if p["spacing"] is not None else 2 * p["radius"]
 
 
 def _start_region(p, box):
@@ -142,14 +192,21 @@ def check_radius_fits(sc):
         raise SceneError(sc.source, "particles", "radius", f"{p['radius']:g} does not fit the box")
 
 
-def initial_particles(scene):
-    """Host arrays ``(pos (n,3), vel (n,3), radius (n,), mass (n,), ids (n,))`` for a scene."""
+def initial_particles(scene, spheres=False):
+    """Host arrays ``(pos (n,3), vel (n,3), radius (n,), mass (n,), ids (n,))`` for a scene.
+
+    ``spheres``: solid spheres (DEM): ``init = "random"`` places them without overlap
+    (unless ``overlap = "allow"``)
+    (random sequential addition, :func:`particlesim.models.dem.insertion.random_start`; a
+    sphere whose plain random place is free keeps it)."""
     p, box, seed = scene["particles"], scene["box"], scene["scene"]["seed"]
     n, r = p["count"], p["radius"]
     ids = np.arange(n, dtype=np.int64)
     lo = p["region_lo"] if p["region_lo"] is not None else box["lo"] + r
     hi = p["region_hi"] if p["region_hi"] is not None else box["hi"] - r
-    if p["init"] == "explicit":
+    if n == 0:
+        pos = np.zeros((0, 3))
+    elif p["init"] == "explicit":
         pos = np.array(p["positions"], np.float64)
     elif p["init"] == "lattice":
         # the CUDA sample's initGrid: a cube of side ceil(n^(1/3)) sites, x fastest
@@ -161,6 +218,16 @@ def initial_particles(scene):
         jitter = p["jitter"] if p["jitter"] is not None else 0.01 * r
         u = np.stack([rng.uniform(seed, ids, rng.JITTER, lane=a) for a in range(3)], axis=1)
         pos = pos + (2 * u - 1) * jitter
+    elif p["init"] == "fcc":
+        from .dem.insertion import fcc_start
+        spacing = _spacing(p)
+        # the largest jitter that cannot close a gap: two sites move 2 sqrt(3) jitter closer at most
+        safe = max(0.0, (spacing - 2 * r) / (2 * math.sqrt(3.0)))
+        jitter = p["jitter"] if p["jitter"] is not None else min(0.01 * r, safe)
+        pos = fcc_start(scene.source, n, r, lo, hi, spacing, jitter, seed, ids)
+    elif spheres and p.get("overlap", "reject") == "reject":  # random, uniform, no two spheres overlapping
+        from .dem.insertion import random_start
+        pos = random_start(scene.source, n, r, lo, hi, box, seed, ids)
     else:  # random, uniform in the region
         u = np.stack([rng.uniform(seed, ids, rng.POSITION, lane=a) for a in range(3)], axis=1)
         pos = lo + u * (hi - lo)

@@ -52,15 +52,18 @@ def add_render_options(p):
                         "`run --render-every`)")
 
 
-def picture_settings(a, section=None):
+def picture_settings(a, section=None, defaults=None):
     """Resolved picture settings: each from the option ``a.<key>`` if given, else the scene's
-    ``[render]`` ``section`` (a validated dict, or None), else :data:`PICTURE_DEFAULTS`.
+    ``[render]`` ``section`` (a validated dict, or None), else the scene's ``defaults`` (the
+    model's, :func:`~particlesim.render.files.scene_picture_defaults`), else
+    :data:`PICTURE_DEFAULTS`.
     Vectors come back as 3-lists of floats, the exposure as 'auto' or a positive float.
     Raises RenderError naming the option."""
     from .core import RenderError
     section = section or {}
+    base = {**PICTURE_DEFAULTS, **(defaults or {})}
     out = {}
-    for key, default in PICTURE_DEFAULTS.items():
+    for key, default in base.items():
         v = getattr(a, key, None) if key != "box" else (False if getattr(a, "no_box", None) else None)
         if v is not None and key in ("eye", "look_at", "up"):
             v = _vec(v, key.replace("_", "-"))
@@ -138,11 +141,12 @@ def _vec(text, name):
 
 def options(a, traj_path):
     """kwargs for render_file/render_movie from parsed arguments and the trajectory's stored scene."""
-    from .files import FrameSource, _box
+    from .files import FrameSource, _box, scene_picture_defaults
 
     src = FrameSource(traj_path)
     try:
-        s = picture_settings(a, stored_render_section(traj_path, src.traj.scene_text))
+        s = picture_settings(a, stored_render_section(traj_path, src.traj.scene_text),
+                             scene_picture_defaults(src.table))
         lo, hi = _box(src.traj)
         camera = None
         if lo is not None:

@@ -6,6 +6,12 @@ model): ``color`` (n, 3) linear RGB, ``alpha`` (n,), ``size`` (n,) radius in len
 (``orientation`` or ``heading``, or the name given) that draws oriented glyphs. Absent
 ones default to white, alpha 1, the scene's ``[particles] radius`` (or 1/250 of the
 largest box edge) and blobs.
+
+Defaults that follow the scene (:func:`scene_picture_defaults`, :func:`auto_camera`): DEM
+spheres are coloured by height with sphere footprints; colour ranges are the 1st..99th
+percentiles of the coloured value in the frame (one range for a whole movie); the default
+camera frames the particles' bounding box when they fill little of the box, and looks
+straight down the z axis at a 2-D scene (``dims = 2``).
 """
 import math
 import os
@@ -64,6 +70,67 @@ def text_defaults(text):
     return radius, up
 
 
+def scene_picture_defaults(table):
+    """Picture defaults that depend on the scene (a TOML table: what a trajectory stores):
+    DEM (the default model) is drawn as spheres coloured by height. Options and the scene's
+    ``[render]`` section override these."""
+    sc = table.get("scene") if isinstance(table.get("scene"), dict) else {}
+    if sc.get("model", "dem") == "dem":
+        return {"color_by": "height", "footprint": "sphere"}
+    return {}
+
+
+def is_planar(table):
+    """A 2-D scene: a section (``[boids]``, ``[sph]``, ``[cellular]`` ...) says ``dims = 2``."""
+    return any(isinstance(v, dict) and v.get("dims") == 2 for v in table.values())
+
+
+#: the default camera frames the particles instead of the box when the diagonal of their
+#: bounding box is below this fraction of the box's diagonal
+FILL_FRACTION = 0.5
+#: margin around the particles' bounding box, as a fraction of its diagonal
+FRAME_MARGIN = 0.08
+
+
+def frame_region(lo, hi, pos, size=0.0):
+    """``(lo, hi)`` the default camera frames: the box ``lo .. hi``, or, when the particles
+    ``pos`` ((n, 3), host) fill little of it (see :data:`FILL_FRACTION`) or there is no box
+    (``lo`` None), their bounding box grown by a sphere radius ``size`` and a margin."""
+    p = np.asarray(pos, float).reshape(-1, 3)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if not len(p):
+        return (lo, hi) if lo is not None else (-np.ones(3), np.ones(3))
+    plo, phi = p.min(0) - size, p.max(0) + size
+    diag = float(np.linalg.norm(phi - plo))
+    if lo is not None and diag >= FILL_FRACTION * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo))):
+        return lo, hi
+    pad = max(FRAME_MARGIN * diag, 1e-3 * (diag or 1.0), size)
+    return plo - pad, phi + pad
+
+
+def auto_camera(lo, hi, pos, width, height, up, size=0.0, planar=False, kind="perspective"):
+    """The default camera: :meth:`Camera.fit` to :func:`frame_region`, from a three-quarter
+    view above, or straight down the z axis (x to the right) for a 2-D scene."""
+    flo, fhi = frame_region(lo, hi, pos, size)
+    up = np.asarray(up, float)
+    direction = None
+    if planar:
+        direction = (0.0, 0.0, 1.0)
+        if abs(up[2]) > 0.9 * np.linalg.norm(up):
+            up = np.array([0.0, 1.0, 0.0])
+    return Camera.fit(flo, fhi, kind=kind, up=up, direction=direction, aspect=width / height)
+
+
+def frames_positions(traj, frames, most=16):
+    """Positions of up to ``most`` of the ``frames`` (evenly spaced), stacked: what a movie's
+    one camera frames."""
+    idx = list(frames)
+    if len(idx) > most:
+        idx = [idx[int(round(j))] for j in np.linspace(0, len(idx) - 1, most)]
+    return np.concatenate([np.asarray(traj.frame(k, ("position",))["position"], float).reshape(-1, 3)
+                           for k in idx]) if idx else np.zeros((0, 3))
+
+
 def _box(traj):
     lo, hi = np.asarray(traj.box_lo, float), np.asarray(traj.box_hi, float)
     if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo):
@@ -117,6 +184,51 @@ RAMP = np.array([[0.05, 0.15, 1.0], [0.0, 0.75, 1.0], [0.2, 1.0, 0.3], [1.0, 0.8
 COLOR_BY = ("height", "speed", "id", "pressure", "density")
 #: the colour of particles a frame marks as ``boundary`` (SPH walls and obstacles) under ``color_by``
 BOUNDARY_COLOR = (0.35, 0.35, 0.38)
+
+
+#: the colour ramp spans these percentiles of the coloured value (outliers saturate)
+COLOR_PERCENTILES = (1.0, 99.0)
+
+
+def color_range(values):
+    """``(lo, hi)``: the :data:`COLOR_PERCENTILES` of ``values`` (a flat spread is widened so
+    that it maps to the ramp's middle)."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if not len(v):
+        return 0.0, 1.0
+    lo, hi = (float(x) for x in np.percentile(v, COLOR_PERCENTILES))
+    if not hi > lo:
+        w = max(abs(lo), 1.0) * 1e-6
+        lo, hi = lo - w, hi + w
+    return lo, hi
+
+
+def color_values(color_by, pos, vel, ids, up, data=None, fixed=None, path="frame"):
+    """``(values in [0, 1], (lo, hi))`` of the particles for ``color_by``: height along ``up``,
+    speed, (SPH) pressure or density mapped from ``fixed`` = (lo, hi), or when None from the
+    :func:`color_range` of the frame's values (boundary particles excluded); 'id' is a
+    golden-ratio hash of the id (neighbours differ), with no range."""
+    n = len(pos)
+    if color_by == "id":
+        ids = np.arange(n) if ids is None else np.asarray(ids)
+        return (ids * 0.6180339887498949) % 1.0, None
+    if color_by in ("pressure", "density"):
+        f = (data or {}).get(color_by)
+        if f is None:
+            raise RenderError(f"{path}: color_by={color_by!r} needs a '{color_by}' field "
+                              "(SPH trajectories have one)")
+        v = np.nan_to_num(np.asarray(f, float))
+    elif color_by == "height":
+        v = np.asarray(pos, float) @ np.asarray(up, float)
+    else:  # speed
+        if vel is None:
+            raise RenderError(f"{path}: color_by='speed' needs a velocity field")
+        v = np.linalg.norm(np.nan_to_num(np.asarray(vel, float)), axis=1)
+    wall = (data or {}).get("boundary")
+    live = v if wall is None else v[np.asarray(wall) == 0]
+    lo, hi = fixed if fixed is not None else color_range(live)
+    return (v - lo) / (hi - lo), (lo, hi)
 
 
 def ramp(t):
@@ -173,6 +285,10 @@ class FrameSource:
         if not (float(size) >= 0 and math.isfinite(float(size))):
             raise RenderError(f"particle size must be a finite number >= 0, got {size}")
         self.size = float(size)
+        self.table = _scene_table(self.traj)
+        #: fixed (lo, hi) of the coloured value (a movie's), or None: each frame's own
+        self.color_range = None
+        self.last_range = None
 
     def _components(self, name):
         if self.traj.n_frames == 0:
@@ -218,34 +334,11 @@ class FrameSource:
                 "has_shape": "shape" in data}
 
     def _color_value(self, pos, vel, ids, n, data=None):
-        """Per-particle value in [0, 1] for ``color_by``."""
-        if self.color_by in ("pressure", "density"):
-            f = (data or {}).get(self.color_by)
-            if f is None:
-                raise RenderError(f"{self.path}: color_by={self.color_by!r} needs a '{self.color_by}' field "
-                                  "(SPH trajectories have one)")
-            f = np.nan_to_num(np.asarray(f, float))
-            wall = (data or {}).get("boundary")
-            live = f if wall is None else f[np.asarray(wall) == 0]
-            lo, top = (np.percentile(live, 1), np.percentile(live, 99)) if len(live) else (0.0, 1.0)
-            return (f - lo) / (top - lo) if top > lo else np.zeros(n)
-        if self.color_by == "height":
-            h = np.asarray(pos, float) @ self.up
-            lo, hi = _box(self.traj)
-            if lo is not None:  # fixed range (the box), so movies do not flicker
-                ends = np.array([[[lo, hi][(c >> a) & 1][a] for a in range(3)] for c in range(8)]) @ self.up
-                return (h - ends.min()) / max(np.ptp(ends), 1e-300)
-            return (h - h.min()) / max(np.ptp(h), 1e-300)
-        if self.color_by == "speed":
-            if vel is None:
-                raise RenderError(f"{self.path}: color_by='speed' needs a velocity field")
-            v = np.linalg.norm(np.nan_to_num(np.asarray(vel, float)), axis=1)
-            wall = (data or {}).get("boundary")
-            live = v if wall is None else v[np.asarray(wall) == 0]
-            top = np.percentile(live, 99) if len(live) else 1.0
-            return v / top if top > 0 else np.zeros(n)
-        ids = np.arange(n) if ids is None else np.asarray(ids)
-        return (ids * 0.6180339887498949) % 1.0  # golden-ratio hash: neighbours differ
+        """Per-particle value in [0, 1] for ``color_by`` (the range :attr:`color_range` if set,
+        else the frame's own, see :func:`color_values`)."""
+        vals, rng = color_values(self.color_by, pos, vel, ids, self.up, data, self.color_range, self.path)
+        self.last_range = rng
+        return vals
 
     def close(self):
         self.traj.close()
@@ -309,7 +402,7 @@ def render_file(path, frame=-1, out=None, width=800, height=600, camera=None, ba
                 precision="float32", color_by=None, box=True, **splat_opts):
     """Render frame ``frame`` of the H5MD trajectory ``path``; write it to ``out`` (PNG) if given.
 
-    ``camera`` defaults to a perspective view of the box (``up`` against the scene's gravity);
+    ``camera`` defaults to :func:`auto_camera` (``up`` against the scene's gravity);
     ``size`` overrides the default particle radius; ``color_by`` ('height', 'speed' or 'id')
     colours particles without a ``color`` field along :data:`RAMP`; ``box`` draws the
     box edges faintly; ``splat_opts`` go to :meth:`Renderer.splat` (footprint, shutter,
@@ -327,8 +420,8 @@ def render_file(path, frame=-1, out=None, width=800, height=600, camera=None, ba
     src = FrameSource(path, heading_field, size, color_by)
     try:
         attrs = src.attributes(frame)
-        cam = camera or default_camera(src.traj, width, height, up=src.up)
         lo, hi = _box(src.traj)
+        cam = camera or auto_camera(lo, hi, attrs["pos"].T, width, height, src.up, src.size, is_planar(src.table))
     finally:
         src.close()
     r = Renderer(width, height, backend, precision)
@@ -375,9 +468,9 @@ def render_movie(path, out, width=640, height=480, camera=None, backend="cpu", e
                  precision="float32", progress=None, color_by=None, box=True, **splat_opts):
     """Render frames of a trajectory (all, or the indices ``frames``) to a GIF or MP4 movie.
 
-    One camera and one exposure for the whole movie ('auto': from the last frame rendered),
-    so brightness does not flicker. MP4 needs the imageio-ffmpeg package. Returns the
-    number of frames written.
+    One camera (framing up to 16 of the frames), one exposure and one colour range for the
+    whole movie ('auto': from the last frame rendered), so nothing flickers. MP4 needs the
+    imageio-ffmpeg package (the ``plot`` extra). Returns the number of frames written.
     """
     bad = [k for k in splat_opts if k not in _SPLAT_OPTS]
     if bad:
@@ -390,12 +483,16 @@ def render_movie(path, out, width=640, height=480, camera=None, backend="cpu", e
         idx = list(range(src.n_frames)) if frames is None else [src.index(k) for k in frames]
         if not idx:
             raise RenderError(f"{src.path}: no frames to render")
-        cam = camera or default_camera(src.traj, width, height, up=src.up)
         lo, hi = _box(src.traj)
+        cam = camera or auto_camera(lo, hi, frames_positions(src.traj, idx), width, height, src.up, src.size,
+                                    is_planar(src.table))
         bx = (lo, hi) if box and lo is not None else None
         r = Renderer(width, height, backend, precision)
+        # one colour range for the whole movie (the last frame's), so colours do not flicker
+        last = src.attributes(idx[-1])
+        src.color_range = src.last_range
         if exposure == "auto":
-            exposure = _render_attrs(r, src.attributes(idx[-1]), cam, splat_opts, "auto", operator)
+            exposure = _render_attrs(r, last, cam, splat_opts, "auto", operator)
 
         def images():
             for j, k in enumerate(idx):

@@ -1,14 +1,16 @@
 """Pictures drawn during a run: ``particlesim run ... --render-every K --frames DIR [--movie out.gif]``.
 
 Every ``K`` steps (and at step 0) the running simulation's state is splatted by the
-renderer on the run's own backend, straight from the state arrays (no host copy of the
-particles, no trajectory needed), and written as ``DIR/frame_<step, 6 digits>.png``. The
+renderer on the run's own backend, straight from the state arrays (no trajectory needed;
+the host reads the positions only where the default camera frames them or ``color_by``
+colours them), and written as ``DIR/frame_<step, 6 digits>.png``. The
 picture is the one ``particlesim render TRAJ.h5 --frame J`` draws of the trajectory frame
 of the same step: the same attributes (``color``, ``alpha``, ``size``, ``shape`` and a
 ``heading`` for glyphs, when the model has them), the same defaults (size from the
-scene's ``[particles] radius``, *up* against gravity, the box edges), the same camera
-(the scene's ``[render]`` settings, then the picture options) and the same per-frame
-automatic exposure. ``--movie`` assembles the PNGs into a GIF/MP4 after the run.
+scene's ``[particles] radius``, *up* against gravity, the box edges, the model's colouring
+and footprint), the same camera (the scene's ``[render]`` settings, then the picture
+options; by default :func:`~particlesim.render.files.auto_camera` of the frame) and the same
+per-frame automatic exposure and colour range. ``--movie`` assembles the PNGs into a GIF/MP4 after the run.
 
 Under MPI the state is gathered to rank 0 (as for a trajectory frame) and drawn there.
 """
@@ -17,7 +19,8 @@ import os
 import numpy as np
 
 from .core import SHAPES, Renderer, RenderError, write_image
-from .files import MOVIE_EXTENSIONS, _render_attrs, check_output, text_defaults, write_movie
+from .files import (MOVIE_EXTENSIONS, _render_attrs, _table_of_text, auto_camera, check_output, color_values,
+                    is_planar, ramp, scene_picture_defaults, text_defaults, write_movie)
 
 #: frame file names, by step
 FRAME_NAME = "frame_{:06d}.png"
@@ -87,12 +90,14 @@ def plan(a, scene):
         if not fps > 0:
             return None, f"--fps must be positive, got {fps}"
     try:
-        s = picture_settings(a, sec)
+        s = picture_settings(a, sec, scene_picture_defaults(_table_of_text(scene.text)))
     except RenderError as e:
         return None, str(e)
-    if s["color_by"] is not None:
-        return None, ("--color-by is not available for frames drawn during a run (it needs the particles "
-                      "on the host); render the trajectory with `particlesim render --color-by`")
+    if getattr(a, "color_by", None) is not None or s["color_by"] in ("pressure", "density"):
+        # frames during a run take the model's colouring (DEM: by height); another is chosen
+        # when the trajectory is rendered
+        return None, ("--color-by is not available for frames drawn during a run (they use the model's "
+                      "default colouring); render the trajectory with `particlesim render --color-by`")
     return LivePlan(int(every), os.fspath(frames), movie, float(fps), s, a.overwrite), None
 
 
@@ -113,10 +118,10 @@ class LiveRenderer:
             s["size"] = radius if radius is not None else 0.004 * float((self.hi - self.lo).max())
         if not (s["size"] >= 0 and np.isfinite(s["size"])):
             raise RenderError(f"particle size must be a finite number >= 0, got {s['size']}")
+        self.up = up
+        self.planar = is_planar(_table_of_text(scene.text))
+        # None: the default camera, fitted to each frame (auto_camera), as `render` does
         self.camera = settings_camera(s, self.lo, self.hi, up)
-        if self.camera is None:
-            from .camera import Camera
-            self.camera = Camera.fit(self.lo, self.hi, kind="perspective", up=up, aspect=s["width"] / s["height"])
         names = sim.state.names
         self.fields = [f for f in _FIELDS if f in names]
         hf = s["heading_field"]
@@ -167,7 +172,8 @@ class LiveRenderer:
         if full is None:
             return None
         soa = lambda a: np.ascontiguousarray(np.asarray(a, float).T)  # noqa: E731
-        attrs = {"n": len(full["pos"]), "pos": soa(full["pos"]), "vel": soa(full["vel"]), "color": None,
+        attrs = {"n": len(full["pos"]), "pos": soa(full["pos"]), "vel": soa(full["vel"]), "id": full["id"],
+                 "color": None,
                  "alpha": None, "size": np.array([self.plan.settings["size"]]), "shape": None,
                  "heading": None, "has_shape": "shape" in self.fields}
         for f in self.fields:
@@ -187,11 +193,26 @@ class LiveRenderer:
         s = self.plan.settings
         r = self.renderer
         box = (self.lo, self.hi) if s["box"] else None
-        exposure = _render_attrs(r, attrs, self.camera, self._opts, s["exposure"], s["tonemap"], box)
+        camera = self.camera
+        if camera is None or s["color_by"] is not None:
+            h = self._host(attrs)
+            if camera is None:
+                camera = auto_camera(self.lo, self.hi, h["pos"], s["width"], s["height"], self.up, s["size"],
+                                     self.planar)
+            if s["color_by"] is not None and attrs["color"] is None and attrs["n"]:
+                vals, _ = color_values(s["color_by"], h["pos"], h.get("vel"), h.get("id"), self.up)
+                attrs["color"] = np.ascontiguousarray(ramp(vals).T)
+        exposure = _render_attrs(r, attrs, camera, self._opts, s["exposure"], s["tonemap"], box)
         path = frame_path(self.plan.frames, self.sim.step_count)
         write_image(r.tonemap(exposure, s["tonemap"]), path)
         self.written.append(path)
         return path
+
+    def _host(self, attrs):
+        """Host (n, 3) positions, velocities and the ids of the frame being drawn."""
+        if self.mpi:
+            return {"pos": attrs["pos"].T, "vel": attrs["vel"].T, "id": attrs.get("id")}
+        return self.sim.state.to_host(("pos", "vel", "id"))
 
     def run(self, steps, writer=None, every=None, progress=None):
         """``sim.run(steps, writer, every, progress)`` with a picture every ``plan.every`` steps

@@ -62,7 +62,7 @@ def cluster_scene(n=200, v=0.05):
         "scene": {"name": "mpi-cluster", "dt": 0.04, "steps": 200, "precision": "float64",
                   "integrator": "velocity-verlet", "seed": 3, "check_every": 10},
         "box": {"lo": [-0.2, -0.2, -0.2], "hi": [0.2, 0.2, 0.2], "boundary": "periodic"},
-        "particles": {"count": n, "radius": 0.0125, "mass": 1.0, "init": "random",
+        "particles": {"count": n, "radius": 0.0125, "mass": 1.0, "init": "random", "overlap": "allow",
                       "region_lo": [-0.05, -0.05, -0.05], "region_hi": [0.05, 0.05, 0.05],
                       "velocity": [0.0, 0.0, v]},
         "collisions": {"stiffness": 1.0, "damping": 0.02, "shear": 0.1},

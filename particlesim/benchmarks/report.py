@@ -514,8 +514,69 @@ def section_sph_dam_break(out):
         "|---|---|---|---|---|---|---|---|---|"] + rows + [""])
 
 
+def section_pbf_work_precision(out):
+    """PBF dam break (data/pbf_work_precision.jsonl, written by ``python -m
+    particlesim.models.pbf.bench --work-precision --out DIR``): density error against the
+    constraint iterations and the wall time per step."""
+    recs = sorted(read_records(out, "pbf_work_precision"), key=lambda r: r["iterations"])
+    if not recs:
+        return ""
+    from ..models.pbf.bench import plot_work_precision
+    img = Path(out) / "img" / "pbf_work_precision.png"
+    img.parent.mkdir(parents=True, exist_ok=True)
+    plot_work_precision(recs, img)
+    loads = [r["load_average"][0] for r in recs]
+    r0 = recs[0]
+    md = ["## PBF dam break: density error against the constraint iterations", "",
+          f"Position-based fluids (`[scene] model = \"pbf\"`, docs/pbf.md) on `pbf_dam_break` (the block of water "
+          f"of the SPH scene `dam_break`), {r0['n_fluid']:,} fluid particles, {1e3 * r0['dt']:g} ms steps, "
+          f"{r0['steps']} steps, at {', '.join(str(r['iterations']) for r in recs)} iterations a step. Error: the "
+          "compression `max(rho/rho0 - 1, 0)` of the fluid particles, sampled every 10 steps: the mean of the "
+          "samples' means, and the largest value seen. Wall time per step after compilation, "
+          f"{r0['threads']} numba thread(s), CPU; one-minute load average {min(loads):.1f}-{max(loads):.1f} on "
+          f"{r0['cpu_count']} cores during the run (the errors are deterministic; the times follow the load).", "",
+          "![PBF work-precision](img/pbf_work_precision.png)", "",
+          "| iterations | ms / step | mean density error (%) | max density error (%) | front x/a | leaks |",
+          "|---|---|---|---|---|---|"]
+    for r in recs:
+        md.append(f"| {r['iterations']} | {r['ms_per_step']:.0f} | {100 * r['density_error_mean']:.3f} | "
+                  f"{100 * r['density_error_max']:.3g} | {r['front_x_over_a']:.2f} | {r['leaks']} |")
+    ratios = [b["density_error_mean"] / a["density_error_mean"] for a, b in zip(recs, recs[1:])]
+    md += ["", "Each step to the next iteration count multiplies the mean error by "
+           + ", ".join(f"{x:.2f}" for x in ratios) + ". The comparison with this package's WCSPH at equal "
+           "density error and with SPlisHSPlasH's PBF is in docs/pbf.md and docs/performance.md.", ""]
+    return "\n".join(md)
+
+
+def section_nbody_work_precision(out):
+    """n-body (data/nbody_work_precision.jsonl, written by ``python -m
+    particlesim.models.nbody.study --out DIR``): energy error against force passes for leapfrog and
+    Yoshida, float32 and float64."""
+    recs = read_records(out, "nbody_work_precision")
+    if not recs:
+        return ""
+    from ..models.nbody import study
+    study.plot(recs, Path(out) / "img" / "nbody_work_precision.png")
+    md = ["## n-body: energy error against force passes", "",
+          f"The Kepler orbit (e = 0.6, float64, {study.KEPLER_ORBITS} orbits) and a Plummer sphere (N = "
+          f"{study.PLUMMER_N}, eps = {study.PLUMMER_EPS}, one crossing time) under leapfrog (one force pass a "
+          "step) and Yoshida's fourth-order composition (three), at several step sizes: the largest relative "
+          "energy error seen. Work is counted in force passes per unit time (N^2 pair terms each), which does "
+          "not depend on the machine's load; each record also holds its wall time. Discussion in docs/nbody.md.",
+          "", "![n-body work-precision](img/nbody_work_precision.png)", "",
+          "| case | integrator | precision | passes per unit | max \\|dE/E\\| | wall s |", "|---|---|---|---|---|---|"]
+    for r in sorted(recs, key=lambda r: (r["case"], r["integrator"], r["precision"], r["accumulate"],
+                                         r["passes_per_unit"])):
+        prec = r["precision"] + (" (f64 sums)" if r["accumulate"] == "float64" and r["precision"] == "float32" else "")
+        md.append(f"| {r['case']} | {r['integrator']} | {prec} | {r['passes_per_unit']:.0f} / {r['unit']} | "
+                  f"{r['max_rel_energy_error']:.3g} | {r['wall_s']:.2f} |")
+    md.append("")
+    return "\n".join(md)
+
+
 SECTIONS = (section_harmonic, section_restitution, section_precision, section_grid, section_composition,
-            section_vicsek, section_error_control, section_sph_dam_break)
+            section_vicsek, section_error_control, section_sph_dam_break, section_pbf_work_precision,
+            section_nbody_work_precision)
 
 
 def load_sentence(meta):

@@ -150,6 +150,9 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--plot", default=None, help="PNG of the work-precision curve")
     p.add_argument("--json", default=None, help="write the rows here")
+    p.add_argument("--out", default=None,
+                   help="also write DIR/data/pbf_work_precision.jsonl, the records docs/accuracy.md's PBF "
+                        "section is generated from (docs to update the docs)")
     a = p.parse_args(argv)
     if a.work_precision:
         rows = work_precision(steps=a.steps)
@@ -161,6 +164,12 @@ def main(argv=None):
         if a.json:
             with open(a.json, "w") as f:
                 json.dump(rows, f, indent=1)
+        if a.out:
+            import os
+            os.makedirs(os.path.join(a.out, "data"), exist_ok=True)
+            with open(os.path.join(a.out, "data", "pbf_work_precision.jsonl"), "w") as f:
+                for r in rows:
+                    f.write(json.dumps(r) + "\n")
         if a.plot:
             plot_work_precision(rows, a.plot)
     return 0

@@ -75,7 +75,13 @@ def bench_dem(n=65536, steps=100, grid="sort", hash_kind="linear", backend="cpu"
         "simulator": bool(getattr(sim.be.target, "simulator", False)),
         "dt_over_tc": sim.dt_over_tc(),
         "skin": float(skin or 0.0), "verlet_list": prof.nlist.stats() if prof.nlist is not None else None,
+        "threading": _thread_summary(),
     }
+
+
+def _thread_summary():
+    from . import thread_summary
+    return thread_summary()
 
 
 def format_record(r):
@@ -83,8 +89,9 @@ def format_record(r):
     return (f"dem n={r['n']} steps={r['steps']} backend={r['backend']} grid={r['grid']} "
             f"hash={r['hash']} precision={r['precision']}: {r['wall_s_min']:.3f} s, "
             f"{r['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s "
-            f"(threads {r['threads']}); ms/step: {ph}"
-            + (f"; Verlet list skin {r['skin']:g}: {r['verlet_list']['builds']} builds in "
+            f"({r.get('threading') or 'threads %d' % r['threads']}); ms/step: {ph}"
+            + (f"; Verlet list skin {r['skin']:g}{' (half)' if r['verlet_list'].get('half') else ''}: "
+               f"{r['verlet_list']['builds']} builds in "
                f"{r['verlet_list']['passes']} passes, {r['verlet_list']['mean_candidates']:.1f} candidates"
                if r.get("verlet_list") else ""))
 

@@ -38,6 +38,13 @@ def _rate(x):
     return f"{x / 1e6:.3g} M"
 
 
+def _thread_summary():
+    """The CPU backend's threading layer, thread count and wait policy (issue 17: a shared machine
+    collapses OpenMP's spinning threads, so a summary says what ran)."""
+    from . import thread_summary
+    return thread_summary()
+
+
 def _backend_label(name):
     if name == "cuda" and os.environ.get("NUMBA_ENABLE_CUDASIM", "0") == "1":
         return "cuda (numba's CUDA simulator: correctness only, not speed)"
@@ -374,7 +381,8 @@ def cmd_run(a):
     run_s = max(t2 - t1 - compile_run, 1e-12)
     print(f"scene      {scene.name} ({scene.source}), model {scene['scene']['model']}")
     print(f"backend    {_backend_label(a.backend)}, {sim.precision}, {sim.integrator or 'model step'}, "
-          f"grid {sim.grid.build_kind if sim.grid is not None else 'none'}")
+          f"grid {sim.grid.build_kind if sim.grid is not None else 'none'}"
+          + (f", {_thread_summary()}" if a.backend == "cpu" else ""))
     print(f"particles  {sim.n}")
     print(f"steps      {steps} x dt {sim.dt:g} = t {sim.time:g}"
           + (f" (from step {total - steps})" if a.resume else "")
@@ -452,6 +460,21 @@ def cmd_plot(a):
     return 0
 
 
+def cmd_export(a):
+    """``particlesim export FILE.h5 --to OUT.gsd|OUT.xyz|OUT.lammpstrj`` (particlesim/export.py)."""
+    from .export import ExportError, export
+    try:
+        info = export(a.file, a.to, overwrite=a.overwrite)
+    except ExportError as e:
+        return _fail(str(e))
+    except OSError as e:
+        return _fail(f"{a.to}: cannot write: {_cause(e)}")
+    first, last = info["particles"]
+    print(f"{a.to}: {info['frames']} frames ({info['format']}), {first} particles in the first, "
+          f"{last} in the last")
+    return 0
+
+
 #: models whose benchmark lives in their package (``python -m particlesim.models.<model>.bench``)
 _MODEL_BENCHES = ("nbody", "cellular")
 
@@ -495,8 +518,15 @@ def cmd_bench(a):
         rec = bench_sph(a.n, a.steps, a.backend, a.precision, a.repeats)
         print(dumps(rec) if a.json else format_sph(rec))
         return 0
+    if a.model == "pbf":  # 3-D PBF dam break, --n fluid particles, --iterations (docs/pbf.md)
+        from .models.pbf.bench import bench_pbf, format_pbf
+        if a.n <= 0 or a.steps <= 0 or a.iterations <= 0:
+            return _fail("bench: --n, --steps and --iterations must be positive")
+        rec = bench_pbf(a.n, a.steps, a.backend, a.precision, a.repeats, a.iterations)
+        print(dumps(rec) if a.json else format_pbf(rec))
+        return 0
     if a.model != "dem":
-        return _fail(f"bench: unknown case {a.model!r}; available: dem, fountain, boids, vicsek, sph, "
+        return _fail(f"bench: unknown case {a.model!r}; available: dem, fountain, boids, vicsek, sph, pbf, "
                      f"{', '.join(_MODEL_BENCHES)}, suite")
     if a.n <= 0 or a.steps <= 0:
         return _fail("bench: --n and --steps must be positive")
@@ -545,9 +575,16 @@ def build_parser():
     pl.add_argument("--out", help="PNG path (default: FILE with .png)")
     pl.add_argument("--overwrite", action="store_true")
     pl.set_defaults(func=cmd_plot)
+    ex = sub.add_parser("export", help="write a trajectory as GSD, XYZ or a LAMMPS dump for other tools")
+    ex.add_argument("file", help="H5MD trajectory")
+    ex.add_argument("--to", required=True, metavar="OUT",
+                    help="OUT.gsd (HOOMD, needs the gsd package), OUT.xyz (extended XYZ) or OUT.lammpstrj")
+    ex.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
+    ex.set_defaults(func=cmd_export)
     b = sub.add_parser("bench", help="benchmark a model")
     b.add_argument("model", help="dem, fountain (Reeves, --n live particles), or suite "
-                                 "(every accuracy/speed case; writes docs/accuracy.md)")
+                                 "(every accuracy/speed case; writes out/bench/accuracy.md: "
+                                 "python -m particlesim.benchmarks --update-docs for docs/)")
     b.add_argument("--n", type=int, default=65536)
     b.add_argument("--steps", type=int, default=100)
     b.add_argument("--grid", choices=("sort", "atomic"), default="sort")
@@ -557,6 +594,7 @@ def build_parser():
     b.add_argument("--repeats", type=int, default=3)
     b.add_argument("--skin", type=float, default=None,
                    help="boids and dem: Verlet list skin (default: the scene's; 0: the 27-cell loop every step)")
+    b.add_argument("--iterations", type=int, default=4, help="pbf: constraint iterations per step")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
     from .render.command import add_parser as add_render_parser

@@ -27,9 +27,10 @@ from .grid import grid_bindings
 from .scene import SceneError
 
 
-def scene_list(backend, precision, source, section, cutoff, skin, box):
+def scene_list(backend, precision, source, section, cutoff, skin, box, half=False):
     """The Verlet list a scene asks for with ``[section] skin`` (None for skin 0), after checking
-    that the list's reach ``cutoff + skin`` fits the box: at most half of every periodic length."""
+    that the list's reach ``cutoff + skin`` fits the box: at most half of every periodic length.
+    ``half``: as in :class:`VerletList`."""
     if not skin > 0:
         return None
     periodic = np.array([b == "periodic" for b in box["boundary"]])
@@ -38,7 +39,7 @@ def scene_list(backend, precision, source, section, cutoff, skin, box):
         raise SceneError(source, section, "skin", f"{skin:g}: the interaction cutoff plus the skin "
                                                   f"({cutoff + skin:g}) must be at most half of every "
                                                   f"periodic box length ({ext.min():g})")
-    return VerletList(backend, precision, cutoff, skin)
+    return VerletList(backend, precision, cutoff, skin, half=half)
 
 LAYOUTS = ("rows", "cols")
 
@@ -58,9 +59,13 @@ class VerletList:
     skin : float > 0, the extra reach of the list (length units)
     capacity : int, initial candidates per particle (the table grows as needed)
     multiplier : float, headroom of a regrown table over the largest count
+    half : bool, keep each pair once (Newton's third law) where the grid is sort-built on the
+        CPU: the model then runs the coloured half pass (``k_pair_force_half``, see
+        :attr:`is_half` and :attr:`blocks`) instead of ``pair_sum``; for antisymmetric pair
+        terms only. Elsewhere (CUDA, the atomic build) the list stays full.
     """
 
-    def __init__(self, backend, precision, cutoff, skin, capacity=32, multiplier=1.25):
+    def __init__(self, backend, precision, cutoff, skin, capacity=32, multiplier=1.25, half=False):
         if not skin > 0:
             raise ValueError(f"Verlet list skin must be positive, got {skin}")
         self.be, self.precision = backend, precision
@@ -86,6 +91,12 @@ class VerletList:
         self.regrows = 0
         self._lists = None
         self._order = None
+        self.half = bool(half) and backend.name == "cpu"
+        #: the last build kept each pair once; ``blocks``: the colouring's block count then
+        self.is_half = False
+        self.blocks = 1
+        self.span = 0
+        self._nn = None
 
     # -- the bindings -----------------------------------------------------------------------
     def pass_bindings(self, grid, own_cutoff=False):
@@ -98,11 +109,24 @@ class VerletList:
         b.update(pair_sum="list_sum", list_accept="any_distance" if own_cutoff else "within_cutoff", list_item=f"list_item_{self.layout}")
         return b
 
+    def _half_on(self, grid):
+        """Is the list built half on ``grid``? (Entries in cell order, so the pairs of a block stay
+        within the next block: the sort build; the atomic build's entries are the state order.)"""
+        return self.half and grid.build_kind == "sort"
+
     def _build_set(self, grid):
         b = grid_bindings(grid.build_kind, grid.hash_kind, (bool(np.any(grid.periodic)),))
         b.update(pair_init="list_init", grid_scan="scan_store", list_store=f"list_store_{self.layout}",
                  list_capacity=f"list_capacity_{self.layout}")
+        if self._half_on(grid):
+            b.update(grid_scan="scan_store_half", list_item=f"list_item_{self.layout}")
         return self.be.kernel_set(self.precision, b)
+
+    def half_bindings(self, grid):
+        """Bindings of the half pass's kernels (``k_pair_force_half``, ``k_pair_scalar_half``)."""
+        b = grid_bindings(grid.build_kind, grid.hash_kind, (bool(np.any(grid.periodic)),))
+        b.update(list_item=f"list_item_{self.layout}")
+        return b
 
     # -- storage ----------------------------------------------------------------------------
     def _alloc(self, n, capacity):
@@ -198,12 +222,21 @@ class VerletList:
             self.gp = be.asarray(gp, self.dtype)
             self.grid = grid
         ks = self._build_set(grid)
+        half = self._half_on(grid)
+        if half and self._nn is None:
+            self._nn = be.zeros(1, np.int64)
+            self._need = be.zeros(2, np.int32)
         with (timer.phase("list") if timer is not None else _null()):
             for _ in range(8):
                 self._alloc(n, self.capacity)
-                ks.launch("k_clear_counts", 1, self._need)
-                ks.launch("k_list_build", n, grid.gp, grid.gi, table, (data[0], self.nbr), grid.gp,
-                          self.cnt, self._need)
+                ks.launch("k_clear_counts", len(self._need), self._need)
+                if half:
+                    be.copy_into(self._nn, np.array([n], np.int64))
+                    ks.launch("k_list_build_half", n, grid.gp, grid.gi, table, (data[0], self.nbr, self._nn),
+                              grid.gp, self.cnt, self._need)
+                else:
+                    ks.launch("k_list_build", n, grid.gp, grid.gi, table, (data[0], self.nbr), grid.gp,
+                              self.cnt, self._need)
                 need = int(be.to_host(self._need)[0])
                 if need <= self.capacity:
                     break
@@ -219,6 +252,10 @@ class VerletList:
         self.n = n
         self._stamp = (id(grid), grid.builds)
         self.builds += 1
+        self.is_half = half
+        if half:
+            self.span = int(be.to_host(self._need)[1])
+            self.blocks = _colour_blocks(n, self.span)
         self._order = order
         if ref is not None:
             # the sorted copies hold the build's positions: the pass reads the current ones
@@ -230,9 +267,21 @@ class VerletList:
         particle at the last build (a host copy of the counts)."""
         c = self.be.to_host(self.cnt)[:max(self.n, 0)] if self.cnt is not None else np.zeros(0)
         return {"builds": self.builds, "passes": self.passes, "regrows": self.regrows,
-                "capacity": self.capacity, "skin": self.skin,
+                "capacity": self.capacity, "skin": self.skin, "half": self.is_half,
+                "blocks": self.blocks if self.is_half else 0,
                 "mean_candidates": float(c.mean()) if len(c) else 0.0,
                 "max_candidates": int(c.max()) if len(c) else 0}
+
+
+def _colour_blocks(n, span):
+    """Blocks of the half pass's two-colour scheme for ``n`` entries whose kept candidates are at
+    most ``span`` entries ahead (cyclically): as many as fit with every block at least ``span``
+    long, an even number (block nb-1 writes into block 0), or 1 (one serial block) below 2."""
+    if n <= 0:
+        return 1
+    nb = n // max(int(span), 1)
+    nb -= nb % 2
+    return nb if nb >= 2 else 1
 
 
 class _null:

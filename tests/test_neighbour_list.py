@@ -532,3 +532,41 @@ def test_resume_is_bitwise_with_a_verlet_list(tmp_path, model):
         got = other.host_state(("pos", "vel"))
         assert np.array_equal(got["pos"], want["pos"]) and np.array_equal(got["vel"], want["vel"])
     assert 1 <= plain.nlist.builds < k + m
+
+
+def test_dem_half_list_equals_full_list():
+    """The half Verlet list (each contact once, Newton's third law, the coloured pass) against the
+    full list, float64, on a periodic gas (pairs across every wrap) with shear and attraction: the
+    forces, contact energy and largest overlap at each checked step, and the trajectory, to 1e-12."""
+    from particlesim.models.dem import DEMModel
+    from particlesim.scene import validate
+    raw = {"scene": {"dt": 2e-3, "precision": "float64", "integrator": "velocity-verlet", "seed": 4,
+                     "max_dt_fraction": 1.0},
+           "box": {"lo": [0, 0, 0], "hi": [1, 1, 1], "boundary": "periodic"},
+           "particles": {"count": 900, "init": "random", "radius": 0.03, "mass": 1.0},
+           "collisions": {"stiffness": 500.0, "damping": 0.5, "shear": 0.3, "attraction": 0.1, "skin": 0.01}}
+    half, full = DEMModel(validate(raw, "<gas>")), DEMModel(validate(raw, "<gas>"))
+    full.nlist.half = False
+    v = np.random.default_rng(0).normal(0, 1, (half.n, 3))
+    for sim in (half, full):   # in motion: the spheres collide within the first steps
+        sim.state.set(sim.n, **{**sim.state.to_host(["pos", "radius", "inv_mass", "id"]),
+                                "vel": v, "force": np.zeros((sim.n, 3))})
+        sim.nlist.invalidate()
+        sim.compute_forces()
+        sim.step(10)
+    for _ in range(4):
+        assert half.nlist.is_half and not full.nlist.is_half
+        fh, ff = half.host_state(("force",))["force"], full.host_state(("force",))["force"]
+        assert np.abs(ff).max() > 0
+        np.testing.assert_allclose(fh, ff, rtol=0, atol=1e-12 * np.abs(ff).max())
+        eh, ef = half.contact_energy(), full.contact_energy()
+        assert ef > 0 and abs(eh - ef) <= 1e-12 * ef
+        assert half.max_overlap() == pytest.approx(full.max_overlap(), rel=1e-12, abs=0)
+        half.step(10)
+        full.step(10)
+    assert half.nlist.blocks >= 2 and half.nlist.builds >= 2   # the coloured pass, rebuilt lists
+    assert half.nlist.stats()["mean_candidates"] == pytest.approx(full.nlist.stats()["mean_candidates"] / 2,
+                                                                  rel=0.05)
+    a, b = half.host_state(("pos", "vel")), full.host_state(("pos", "vel"))
+    np.testing.assert_allclose(a["pos"], b["pos"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a["vel"], b["vel"], rtol=0, atol=1e-12 * np.abs(b["vel"]).max())

@@ -91,7 +91,7 @@ import uuid
 import h5py
 import numpy as np
 
-from .h5md import (CREATOR, H5MD_VERSION, ID_FILL, H5MDError, Trajectory, TrajectoryWriter,
+from .h5md import (CREATOR, FRAME_INTERVAL, H5MD_VERSION, ID_FILL, H5MDError, Trajectory, TrajectoryWriter,
                    _chunk_rows, _errno_of, _fill_for, _h5md_boundary)
 
 LAYOUTS = ("gathered", "per-rank", "auto", "mpio")
@@ -386,8 +386,10 @@ def _read_master(path):
                             f"it was written with [output] layout = 'gathered'")
         n = t.n_frames
         grp = f["particles/all"]
+        # the frame interval (MDAnalysis's ts.dt) is bookkeeping that observable_names leaves out
+        names = list(t.observable_names) + ([FRAME_INTERVAL] if f"observables/{FRAME_INTERVAL}" in f else [])
         info = {"lo": t.box_lo, "boundary": list(t.boundary_kinds), "capacity": int(pr.attrs["capacity"]),
-                "scene_text": t.scene_text, "observables": t.observable_names, "elements": []}
+                "scene_text": t.scene_text, "observables": names, "elements": []}
         for name in t.field_names:
             v = grp[name]["value"]
             info["elements"].append((name, np.dtype(v.dtype), tuple(v.shape[2:])))
@@ -399,7 +401,7 @@ def _read_master(path):
             segments.append(s)
         kept = {"step": t.steps, "time": t.times,
                 "edges": grp["box/edges/value"][:n], "observables": {}}
-        for name in t.observable_names:
+        for name in names:
             kept["observables"][name] = t.observable(name)
     return info, segments, kept
 
@@ -446,7 +448,7 @@ class PerRankWriter:
         box = sim.scene["box"]
         info = {"lo": box["lo"], "boundary": list(box["boundary"]), "capacity": capacity,
                 "scene_text": sim.scene.text, "elements": elements,
-                "observables": ["kinetic_energy", "particle_count"]}
+                "observables": ["kinetic_energy", "particle_count", FRAME_INTERVAL]}
         self._edges = np.asarray(box["hi"], float) - np.asarray(box["lo"], float)
         err, plan = None, None
         if self.rank == 0:
@@ -480,6 +482,9 @@ class PerRankWriter:
         _agree(comm, err)
         self.n_frames = len(kept["step"])
         self._last_step = int(kept["step"][-1]) if self.n_frames else None
+        self._last_time = float(kept["time"][-1]) if self.n_frames else None
+        # the first frame's interval is the planned one (every x dt); later frames measure theirs
+        self._planned_interval = float(sim.scene["output"]["every"]) * float(sim.dt)
 
     # -- opening (rank 0) ------------------------------------------------------------------------
     def _plan(self, info, overwrite, resume, step):
@@ -585,12 +590,15 @@ class PerRankWriter:
         err = None
         if self.rank == 0:
             try:
-                self._publish(step, time, {"kinetic_energy": ke, "particle_count": count})
+                interval = self._planned_interval if self._last_time is None else time - self._last_time
+                self._publish(step, time, {"kinetic_energy": ke, "particle_count": count,
+                                           FRAME_INTERVAL: interval})
             except OSError as e:
                 err = _oserror(e, f"cannot write trajectory frame {self.n_frames} (step {step})", self.path)
         self._check(err)
         self.n_frames += 1
         self._last_step = step
+        self._last_time = time
 
     def _check(self, err):
         errs = self.comm.allgather(err)

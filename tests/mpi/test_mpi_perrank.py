@@ -243,6 +243,11 @@ def test_mdanalysis_reads_the_resumed_master(comm, ref):
             if not np.array_equal(got, want["position"].astype(got.dtype)):
                 ok, msg = False, f"MDAnalysis frame {k}: positions differ"
                 break
+            # the frame interval (/observables/dt) is what MDAnalysis reads as ts.dt
+            if k and not np.isclose(ts.dt, ts.time - last_time, rtol=1e-9):
+                ok, msg = False, f"MDAnalysis frame {k}: dt {ts.dt} is not the frame interval"
+                break
+            last_time = ts.time
         msg = msg or f"MDAnalysis read {u.trajectory.n_frames} frames, expected {len(steps)}"
     collective_assert(comm, ok, msg)
 

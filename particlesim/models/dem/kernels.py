@@ -128,3 +128,170 @@ def dem_overlap_term(acc, k, j, rx, ry, rz, r2, data, mp):
 def k_pair_scalar(i, gp, gi, grid, order, data, mp, out):
     """out[owner(i)] = sum of a scalar pair_term over entry i's neighbours."""
     out[grid_owner(order, i)] = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+
+
+# -- the half Verlet list (CPU): each contact evaluated once, Newton's third law ----------------
+#
+# The list build keeps the pair (k, j) in one row only: in k's if j is ahead of k by less than
+# half the entries, cyclically (``0 < (j - k) mod n < n/2``, ties at exactly n/2 to the lower
+# entry), so on a periodic axis the pairs across the wrap stay close in that cyclic sense.
+# The pass walks the entries in blocks of consecutive entries at least as long as the farthest
+# kept distance (``span``): block ``b`` writes only to itself and to block ``b + 1``, so the
+# even blocks run in parallel, then the odd ones. No atomics, and each sum runs in an order
+# fixed by the list alone: the same bits for any thread count. The force term must be
+# antisymmetric (F_jk = -F_kj, exactly so in floating point for dem_term: r, n and v_rel
+# change sign, v_rel . n does not), and the result equals the full pass to round-off.
+
+@device
+def scan_store_half(acc, k, b, e, h, grid, xk, yk, zk, lx, ly, lz, px, py, pz, cut2, data, mp):
+    """``grid_scan`` of the half list build: :func:`scan_store` keeping only the candidates
+    ``j`` ahead of ``k`` (cyclically, over ``data[2][0]`` entries)."""
+    pos = data[0]
+    nbr = data[1]
+    nn = data[2][0]
+    last = list_capacity(nbr)  # noqa: F821  (the spare slot)
+    for s in range(b, e):
+        j = grid_item(grid, h, s)  # noqa: F821
+        rx = grid_min_image(pos[0, j] - xk, lx, px)  # noqa: F821
+        ry = grid_min_image(pos[1, j] - yk, ly, py)  # noqa: F821
+        rz = grid_min_image(pos[2, j] - zk, lz, pz)  # noqa: F821
+        r2 = rx * rx + ry * ry + rz * rz
+        d = j - k
+        if d < 0:
+            d += nn
+        ahead = ((d > 0) & (2 * d < nn)) | ((2 * d == nn) & (k < j))
+        list_store(nbr, k, min(acc, last), j)  # noqa: F821
+        acc += 1 if (r2 < cut2) & ahead else 0
+    return acc
+
+
+@kernel
+def k_list_build_half(i, gp, gi, grid, data, mp, cnt, need):
+    """As ``k_list_build`` for a half list; ``need[1]`` = the largest cyclic distance from an
+    entry to a kept candidate (the colouring's shortest block)."""
+    c = neighbour_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+    nbr = data[1]
+    cap = list_capacity(nbr)  # noqa: F821
+    if c > cap:
+        atomic_max(need, 0, c)  # noqa: F821
+        c = cap
+    cnt[i] = c
+    nn = data[2][0]
+    far = 0
+    for s in range(c):
+        d = nbr[i, s] - i
+        if d < 0:
+            d += nn
+        far = max(far, d)
+    if far > 0:
+        atomic_max(need, 1, far)  # noqa: F821
+
+
+@device
+def half_block(b, nb, n):
+    """Entries [k0, k1) of block ``b`` of ``nb`` (near-equal consecutive blocks of ``n``)."""
+    return b * n // nb, (b + 1) * n // nb
+
+
+@kernel
+def k_pair_force_half(i, colour, nb, n, gp, gi, lists, data, mp, fs):
+    """Block ``2 i + colour`` of the half list: for each entry k of the block and each kept
+    candidate j within the cutoff, F = pair_term(0, k, j); fs[:, k] += F, fs[:, j] -= F
+    (``fs``: (3, cap) in entry order, zero before the first colour)."""
+    k0, k1 = half_block(2 * i + colour, nb, n)
+    cnt = lists[1]
+    pos = data[0]
+    px = gi[3]
+    py = gi[4]
+    pz = gi[5]
+    lx = gp[6]
+    ly = gp[7]
+    lz = gp[8]
+    cut2 = gp[9]
+    for k in range(k0, k1):
+        xk = pos[0, k]
+        yk = pos[1, k]
+        zk = pos[2, k]
+        ax = fs[0, k]
+        ay = fs[1, k]
+        az = fs[2, k]
+        for s in range(cnt[k]):
+            j = list_item(lists, k, s)  # noqa: F821
+            rx = grid_min_image(pos[0, j] - xk, lx, px)  # noqa: F821
+            ry = grid_min_image(pos[1, j] - yk, ly, py)  # noqa: F821
+            rz = grid_min_image(pos[2, j] - zk, lz, pz)  # noqa: F821
+            r2 = rx * rx + ry * ry + rz * rz
+            if r2 < cut2:
+                f = pair_term(pair_init(k, data, mp), k, j, rx, ry, rz, r2, data, mp)  # noqa: F821
+                ax += f[0]
+                ay += f[1]
+                az += f[2]
+                fs[0, j] -= f[0]
+                fs[1, j] -= f[1]
+                fs[2, j] -= f[2]
+        fs[0, k] = ax
+        fs[1, k] = ay
+        fs[2, k] = az
+
+
+@kernel
+def k_half_scatter_vec(i, order, fs, force):
+    """force[:, owner(i)] = fs[:, i], and fs[:, i] = 0 for the next pass."""
+    o = grid_owner(order, i)  # noqa: F821
+    force[0, o] = fs[0, i]
+    force[1, o] = fs[1, i]
+    force[2, o] = fs[2, i]
+    z = real(0.0)  # noqa: F821
+    fs[0, i] = z
+    fs[1, i] = z
+    fs[2, i] = z
+
+
+@device
+def combine_add(a, b):
+    return a + b
+
+
+@device
+def combine_max(a, b):
+    return max(a, b)
+
+
+@kernel
+def k_pair_scalar_half(i, colour, nb, n, gp, gi, lists, data, mp, buf):
+    """The scalar pass of the half list (``pair_combine``: add or max): both entries of a pair
+    take the pair's value, so ``buf`` (entry order, zero before the first colour) holds what
+    the full pass's ``k_pair_scalar`` gives each entry."""
+    k0, k1 = half_block(2 * i + colour, nb, n)
+    cnt = lists[1]
+    pos = data[0]
+    px = gi[3]
+    py = gi[4]
+    pz = gi[5]
+    lx = gp[6]
+    ly = gp[7]
+    lz = gp[8]
+    cut2 = gp[9]
+    for k in range(k0, k1):
+        xk = pos[0, k]
+        yk = pos[1, k]
+        zk = pos[2, k]
+        acc = buf[k]
+        for s in range(cnt[k]):
+            j = list_item(lists, k, s)  # noqa: F821
+            rx = grid_min_image(pos[0, j] - xk, lx, px)  # noqa: F821
+            ry = grid_min_image(pos[1, j] - yk, ly, py)  # noqa: F821
+            rz = grid_min_image(pos[2, j] - zk, lz, pz)  # noqa: F821
+            r2 = rx * rx + ry * ry + rz * rz
+            if r2 < cut2:
+                t = pair_term(pair_init(k, data, mp), k, j, rx, ry, rz, r2, data, mp)  # noqa: F821
+                acc = pair_combine(acc, t)  # noqa: F821
+                buf[j] = pair_combine(buf[j], t)  # noqa: F821
+        buf[k] = acc
+
+
+@kernel
+def k_half_scatter_scalar(i, order, buf, out):
+    """out[owner(i)] = buf[i], and buf[i] = 0 for the next pass."""
+    out[grid_owner(order, i)] = buf[i]  # noqa: F821
+    buf[i] = real(0.0)  # noqa: F821

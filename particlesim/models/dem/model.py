@@ -2,7 +2,8 @@
 
 ``[scene] model = "dem"`` (the default). The contact force terms are in
 :mod:`particlesim.models.dem.kernels`; without a ``[collisions]`` section the spheres do not
-interact and the compiled step holds no grid and no contact kernel.
+interact and the compiled step holds no grid and no contact kernel. ``[[pour]]`` entries
+insert spheres over time without overlap (:mod:`particlesim.models.dem.insertion`).
 """
 import math
 import warnings
@@ -19,6 +20,7 @@ from ...scene import SceneError, choice, integer, nonneg, positive, restitution
 from ...state import ParticleState
 from ..particles import (SECTION as PARTICLES, check_particles, check_periodic_reach, check_radius_fits,
                          initial_particles)
+from .insertion import POUR, Pour, check_pours, warn_overlaps
 
 _INTEGRATOR_KERNELS = {"euler": "k_euler", "symplectic-euler": "k_symplectic_euler",
                        "velocity-verlet": "k_verlet_drift"}
@@ -47,13 +49,17 @@ class DEMModel(Engine):
     """
 
     sections = {"particles": PARTICLES, "collisions": COLLISIONS}
+    array_sections = {"pour": POUR}
     conserves_energy = True
     #: True: the contact model reads per-particle radius and mass (set by polydisperse models)
     polydisperse = False
 
     @classmethod
     def check_scene(cls, sc):
-        check_particles(sc)
+        pours = sc["pour"]
+        if pours and sc["particles"]["count"] is None and sc["particles"]["init"] != "explicit":
+            sc["particles"]["count"] = 0  # every sphere comes from the pour
+        check_particles(sc, spheres=True, allow_empty=bool(pours))
         if sc.has_collisions:
             c = sc["collisions"]
             if c["stiffness"] is None:
@@ -61,6 +67,7 @@ class DEMModel(Engine):
             if c["restitution"] is not None and c["damping"] is not None:
                 raise SceneError(sc.source, "collisions", "restitution", "give restitution or damping, not both")
         check_radius_fits(sc)
+        check_pours(sc, sc["particles"]["radius"])
         if sc.has_collisions:
             # the contact distance alone (a skin too long for the box is named by the Verlet
             # list's own check)
@@ -88,8 +95,12 @@ class DEMModel(Engine):
                                        pair_damping=f"damping_{each}")
         self.ks = self.kernel_set({})
 
-        pos, vel, radius, mass, ids = initial_particles(scene)
+        pos, vel, radius, mass, ids = initial_particles(scene, spheres=True)
         n = len(pos)
+        p = scene["particles"]
+        if self.collisions and n > 1:
+            # a start whose spheres overlap releases the springs' energy in the first steps
+            warn_overlaps(scene.source, pos, float(p["radius"]), box, f"init = {p['init']!r}")
         attrs = ["pos", "vel", "force", "radius", "inv_mass", "id"]
         # velocity-dependent contact forces under Verlet need the predicted velocity
         self.predict_velocity = self.collisions and self.integrator == "velocity-verlet"
@@ -98,8 +109,15 @@ class DEMModel(Engine):
         self.state = ParticleState(self.be, self.dtype, n, attrs)
         self.state.set(n, pos=pos, vel=vel, force=np.zeros_like(pos), radius=radius,
                        inv_mass=1.0 / mass, id=ids)
-        self._mass = float(mass[0])
-        self._radius = float(radius.max())
+        self._mass = float(p["mass"] if p["mass"] is not None else
+                           (p["density"] if p["density"] is not None else 1.0) * 4.0 / 3.0 * math.pi * p["radius"] ** 3)
+        self._radius = float(p["radius"])
+        self.pour = None
+        if scene["pour"]:
+            self.pour = Pour(scene["pour"], self._radius, box, s["seed"], n)
+            self._poured_at = -1
+            # the births bring energy: the no-energy-source blow-up test does not apply
+            self.conserves_energy = False
         self.ip, self.bc = self._box_parameters(self.dt, s["gravity"], math.exp(-s["global_damping"] * self.dt))
 
         self.grid = None
@@ -118,8 +136,9 @@ class DEMModel(Engine):
             periodic = [b == "periodic" for b in box["boundary"]]
             skin = float(c["skin"])
             # the grid's cells take the list's reach; the list pass tests the contact cutoff
+            # the contact force is antisymmetric: on the CPU the list keeps each pair once
             self.nlist = scene_list(self.be, self.precision, scene.source, "collisions", 2 * self._radius, skin,
-                                    box)
+                                    box, half=True)
             self.grid = UniformGrid(self.be, self.kernel_set, box["lo"], box["hi"], 2 * self._radius + skin,
                                     periodic, c["grid"], c["hash"], self.dtype, n, c["max_per_cell"])
             self._choose_substeps()
@@ -209,7 +228,25 @@ class DEMModel(Engine):
             st = self.state
             ks, gp, table, order, data = self.pair_view(self._grid_arrays(vel), reuse=reuse, timer=self.timer)
             with self.timer.phase("collide"):
-                ks.launch("k_pair_force", st.n, gp, self.grid.gi, table, order, data, self.mp, st["force"])
+                if self.nlist is not None and self.nlist.is_half:
+                    fs = getattr(self, "_half_fs", None)
+                    if fs is None or fs.shape != st["force"].shape:
+                        fs = self._half_fs = self.be.zeros(st["force"].shape, self.dtype)
+                    self._half_pass("k_pair_force_half", "k_half_scatter_vec", table, order, data, fs, st["force"])
+                else:
+                    ks.launch("k_pair_force", st.n, gp, self.grid.gi, table, order, data, self.mp, st["force"])
+
+    def _half_pass(self, kernel, scatter, lists, order, data, buf, out, extra=None):
+        """A pass over the half Verlet list (each contact once, Newton's third law; CPU): the even
+        blocks of consecutive entries in parallel, then the odd ones (kernels.py), then ``out`` (state
+        order) from ``buf`` (entry order, zero on entry and again on return)."""
+        nl, st = self.nlist, self.state
+        ks = self.kernel_set({**nl.half_bindings(self.grid), **(extra or {})})
+        nb = nl.blocks
+        for colour in (0, 1):
+            ks.launch(kernel, (nb - colour + 1) // 2, colour, nb, st.n, nl.gp, self.grid.gi, lists, data,
+                      self.mp, buf)
+        ks.launch(scatter, st.n, order, buf, out)
 
     def _integrate(self, kernel):
         st = self.state
@@ -217,7 +254,38 @@ class DEMModel(Engine):
             self.ks.launch(kernel, st.n, st["pos"], st["vel"], st["force"], st["inv_mass"],
                            st["radius"], self.ip, self.bc)
 
+    def _pour(self):
+        """The ``[[pour]]`` births of this step (once per step, before its first substep):
+        every rank decides the same births from the spheres near the pour regions (gathered
+        from all ranks) and appends its share; the next pair pass moves each birth to the rank
+        that owns its place."""
+        self._poured_at = self.step_count
+        if self.pour.done:
+            return
+        st, ctx = self.state, self.ctx
+
+        def existing(lo, hi):
+            pos = self.be.to_host(st["pos"])[:, :st.n].T
+            near = pos[np.all((pos >= lo) & (pos <= hi), axis=1)].astype(np.float64)
+            if ctx.parallel and ctx.size > 1:
+                near = np.concatenate(ctx.comm.allgather(near)).reshape(-1, 3)
+            return near
+
+        pos, vel, ids = self.pour.births(self.step_count, self.dt, existing)
+        m = len(pos)
+        self.last_births = m
+        if not m:
+            return
+        k0, k1 = ctx.share(m)
+        if k1 > k0:
+            q = k1 - k0
+            extra = {"vel_pred": vel[k0:k1]} if self.predict_velocity else {}
+            st.append(pos=pos[k0:k1], vel=vel[k0:k1], force=np.zeros((q, 3)), radius=np.full(q, self._radius),
+                      inv_mass=np.full(q, 1.0 / self._mass), id=ids[k0:k1], **extra)
+
     def _step_once(self):
+        if self.pour is not None and self._poured_at != self.step_count:
+            self._pour()
         if self.integrator == "velocity-verlet":
             if self.predict_velocity:
                 st = self.state
@@ -243,15 +311,33 @@ class DEMModel(Engine):
             st = self.state
             # through the Verlet list if there is one (built only if stale): the check leaves the
             # list as the force pass would, so a checkpoint's list stays the run's list
-            ks, gp, grid, order, data = self.pair_view(self._grid_arrays(), {"pair_init": "dem_energy_init",
-                                                                             "pair_term": "dem_energy_term"},
-                                                       reuse=reuse)
+            terms = {"pair_init": "dem_energy_init", "pair_term": "dem_energy_term"}
+            ks, gp, grid, order, data = self.pair_view(self._grid_arrays(), terms, reuse=reuse)
             out = self.be.zeros(max(st.n, 1), self.dtype)
-            ks.launch("k_pair_scalar", st.n, gp, self.grid.gi, grid, order, data, self.mp, out)
+            if self.nlist is not None and self.nlist.is_half:
+                self._half_pass("k_pair_scalar_half", "k_half_scatter_scalar", grid, order, data,
+                                self.be.zeros(max(st.n, 1), self.dtype), out, {**terms, "pair_combine": "combine_add"})
+            else:
+                ks.launch("k_pair_scalar", st.n, gp, self.grid.gi, grid, order, data, self.mp, out)
             local = float(np.sum(self.be.to_host(out)[:self.ctx.n_owned], dtype=np.float64))
         return self.ctx.allreduce(local)
 
     interaction_energy = contact_energy
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def checkpoint_extra(self):
+        extra = super().checkpoint_extra()
+        if self.pour is not None:
+            extra.update(pour_born=self.pour.born.copy(), pour_next_id=np.array([self.pour.next_id], np.int64),
+                         pour_at=np.array([self._poured_at], np.int64))
+        return extra
+
+    def restore_extra(self, extra):
+        super().restore_extra(extra)
+        if self.pour is not None and "pour_born" in extra:
+            self.pour.born = np.asarray(extra["pour_born"], np.int64).copy()
+            self.pour.next_id = int(np.asarray(extra["pour_next_id"])[0])
+            self._poured_at = int(np.asarray(extra["pour_at"])[0])
 
     def max_overlap(self):
         """The largest overlap D - d of any contact (length units; 0 without contacts), of the
@@ -260,11 +346,14 @@ class DEMModel(Engine):
             return 0.0
         with self.ctx.pair_pass(("vel",)) as reuse:
             st = self.state
-            ks, gp, grid, order, data = self.pair_view(self._grid_arrays(), {"pair_init": "dem_overlap_init",
-                                                                             "pair_term": "dem_overlap_term"},
-                                                       reuse=reuse)
+            terms = {"pair_init": "dem_overlap_init", "pair_term": "dem_overlap_term"}
+            ks, gp, grid, order, data = self.pair_view(self._grid_arrays(), terms, reuse=reuse)
             out = self.be.zeros(max(st.n, 1), self.dtype)
-            ks.launch("k_pair_scalar", st.n, gp, self.grid.gi, grid, order, data, self.mp, out)
+            if self.nlist is not None and self.nlist.is_half:
+                self._half_pass("k_pair_scalar_half", "k_half_scatter_scalar", grid, order, data,
+                                self.be.zeros(max(st.n, 1), self.dtype), out, {**terms, "pair_combine": "combine_max"})
+            else:
+                ks.launch("k_pair_scalar", st.n, gp, self.grid.gi, grid, order, data, self.mp, out)
             local = float(np.max(self.be.to_host(out)[:self.ctx.n_owned], initial=0.0))
         return self.ctx.allreduce(local, "max")
 

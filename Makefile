@@ -30,7 +30,7 @@ run: $(STAMP)
 # ranks and the later rank counts load what the earlier runs compiled.
 MPI_RANKS ?= 1 2 3 4
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile tests
+	$(PY) -m pytest -q -n 2 --dist loadfile --durations=25 tests
 	for p in $(MPI_RANKS); do echo "== mpirun -n $$p"; OMPI_MCA_mpi_yield_when_idle=1 \
 	    $(VENV)/bin/mpirun --oversubscribe -n $$p $(PY) -m pytest -q -p no:cacheprovider tests/mpi \
 	    || exit 1; done

@@ -64,7 +64,8 @@ def set_threads(comm, requested=0):
         local = comm.Split_type(MPI.COMM_TYPE_SHARED, key=comm.rank)
         per_node = local.size
         local.Free()
-        n = max(1, (os.cpu_count() or 1) // per_node)
+        from .. import rank_threads   # the cores this process may use (affinity), shared by the node's ranks
+        n = rank_threads(per_node)
     n = max(1, min(int(n), numba.config.NUMBA_NUM_THREADS))
     numba.set_num_threads(n)
     return n

@@ -474,15 +474,21 @@ class DocSection:
         return f"#### `{sec}` ({', '.join(f'`{m}`' for m in self.models)})"
 
 
+def builtin_models():
+    """name -> class of the models this package ships (every built-in model imported): the
+    registry without models that a program or a test registered for itself."""
+    from .model_registry import MODELS, model_names
+    model_names()
+    return {k: c for k, c in MODELS.items() if c.__module__.startswith("particlesim.")}
+
+
 def doc_sections(models=None):
     """Every section a scene can hold: the core ones, then each model's, in model-name order
     (a dict shared by several models, as ``[particles]``, once). ``models``: name -> class
     (default: the registry, with every built-in model imported)."""
-    from .model_registry import MODELS, model_names
     from .scene import SCHEMA
     if models is None:
-        model_names()
-        models = MODELS
+        models = builtin_models()
     out = [DocSection(name, SCHEMA[name], [], False) for name in CORE if name in SCHEMA]
     out += [DocSection(name, keys, [], False) for name, keys in SCHEMA.items() if name not in CORE]
     by_dict = {}

@@ -121,13 +121,24 @@ def test_grid_pair_forces_match_brute_force():
     assert grid_nbytes(sim.grid) > int(np.prod(sim.grid.dims)) * 4
 
 
-def test_scene_without_collisions_has_no_grid_or_collision_kernels():
+def test_scene_without_collisions_has_no_grid_or_collision_kernels(monkeypatch):
+    from particlesim.backend.compiler import KernelSet
+    # the kernels this scene launches (the process's kernel sets are shared with other tests,
+    # so what they hold says nothing of this scene)
+    launched = set()
+    launch = KernelSet.launch
+
+    def recording(self, name, n, *args):
+        launched.add(name)
+        return launch(self, name, n, *args)
+
+    monkeypatch.setattr(KernelSet, "launch", recording)
     scene = C.scene_without_collisions("cube", ["particles.count=27", "scene.precision='float64'"])
     sim = Simulation(scene)
     sim.step(3)
     assert sim.grid is None and not sim.collisions
     assert "pair_term" not in sim.ks.bindings
-    assert not any("pair" in k or "radix" in k or "hash" in k for k in sim.ks._launchers), sim.ks._launchers
+    assert launched and not any("pair" in k or "radix" in k or "hash" in k for k in launched), launched
     assert "force" in sim.state.names and "vel_pred" not in sim.state.names
 
 

@@ -8,7 +8,6 @@ import pytest
 
 from particlesim import docs_keys as D
 from particlesim.engine import Engine
-from particlesim.model_registry import MODELS, model_names
 from particlesim.scene import Scene, SceneError, integer, load_scene, positive, scene_from_text, to_toml
 
 GUIDE = D.guide_path()
@@ -46,8 +45,7 @@ def test_a_new_model_is_picked_up_and_a_stale_guide_fails(tmp_path):
             "layers": (integer(1), 3),   # stacked layers
         }}
 
-    model_names()
-    models = {**MODELS, "foam": Foam}
+    models = {**D.builtin_models(), "foam": Foam}
     text = GUIDE.read_text()
     assert any("foam" in p for p in D.problems(text, models))  # the guide misses it: out of date
     fresh = D.render(text, models)

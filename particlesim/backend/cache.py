@@ -76,13 +76,18 @@ def _names(code):
     return out
 
 
+#: backend modules that take no part in compiling (left out of the fingerprint)
+_NOT_COMPILER = frozenset({"ptx_check.py"})
+
+
 def _backend_fingerprint():
     key = "backend"
     if key not in _FINGERPRINTS:
         here = os.path.dirname(os.path.abspath(__file__))
         h = hashlib.sha256()
         for f in sorted(os.listdir(here)):
-            if f.endswith(".py"):
+            # the compile check only reads the kernels: its edits change no machine code
+            if f.endswith(".py") and f not in _NOT_COMPILER:
                 with open(os.path.join(here, f), "rb") as fh:
                     h.update(f.encode() + b"\0" + fh.read())
         _FINGERPRINTS[key] = h.hexdigest()

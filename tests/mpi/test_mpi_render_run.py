@@ -14,7 +14,8 @@ def test_frames_during_an_mpi_run_match_the_trajectory(comm):
     import imageio.v2 as iio
     from particlesim.cli import _main
     from particlesim.io import Trajectory
-    from particlesim.render.files import render_file
+    import tomllib
+    from particlesim.render.files import render_file, scene_picture_defaults
     d = comm.bcast(tempfile.mkdtemp(prefix="psim-mpi-render-") if comm.rank == 0 else None, root=0)
     try:
         scene = os.path.join(d, "mix.toml")
@@ -33,9 +34,11 @@ def test_frames_during_an_mpi_run_match_the_trajectory(comm):
             else:
                 with Trajectory(traj) as t:
                     steps = [int(s) for s in t.steps]
+                    # the model's picture defaults, as `particlesim render` takes them (DEM: height, spheres)
+                    defaults = scene_picture_defaults(tomllib.loads(t.scene_text))
                 for j, step in enumerate(steps):
                     live = iio.imread(os.path.join(frames, f"frame_{step:06d}.png"))
-                    ref, _ = render_file(traj, j, width=32, height=24)
+                    ref, _ = render_file(traj, j, width=32, height=24, **defaults)
                     if not (live.max() > 0 and np.array_equal(live, ref)):
                         ok, msg = False, f"frame of step {step} differs from the trajectory's picture"
                         break

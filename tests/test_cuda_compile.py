@@ -52,7 +52,9 @@ def test_every_registered_kernel_is_reached(report):
         "kernels no scene launches and without an explicit spec in ptx_check.EXPLICIT: "
         + ", ".join(report["unreached"]))
     # the CPU-only kernels (call sites gated to the CPU backend) are named, with the reason, in the report
-    names = (set(registry.KERNELS) | set(registry.TILE_KERNELS)) - set(report["cpu_only"])
+    # the package's kernels (a test module may have registered its own in this process)
+    names = {k for k, f in {**registry.KERNELS, **registry.TILE_KERNELS}.items()
+             if f.__module__.startswith("particlesim.")} - set(report["cpu_only"])
     compiled = {(r["kernel"], r["precision"]) for r in report["results"] if r["error"] is None}
     for name in sorted(names):
         for precision in ("float32", "float64"):

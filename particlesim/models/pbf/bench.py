@@ -43,26 +43,9 @@ def _machine():
 
 
 def bench_pbf(n=65536, steps=20, backend="cpu", precision="float32", repeats=3, iterations=4, warmup=2):
-    from ...simulation import Simulation
+    from ..sph.bench import time_steps
     scene = dam_break_block(n, iterations, precision)
-    t0 = time.perf_counter()
-    sim = Simulation(scene, backend=backend, precision=precision)
-    sim.step(warmup)
-    sim.be.synchronize()
-    compile_s = time.perf_counter() - t0
-    walls = []
-    for _ in range(repeats):
-        run = Simulation(scene, backend=backend, precision=precision)
-        run.step(1)   # the first list build is part of the set-up
-        run.be.synchronize()
-        t = time.perf_counter()
-        run.step(steps)
-        run.be.synchronize()
-        walls.append(time.perf_counter() - t)
-    prof = Simulation(scene, backend=backend, precision=precision, profile=True)
-    prof.step(1)
-    prof.timer.reset()
-    prof.step(steps)
+    run, prof, walls, compile_s = time_steps(scene, backend, precision, steps, repeats, warmup)
     best = min(walls)
     nf = run.fluid_count()
     obs = run.observables()

@@ -35,9 +35,13 @@ def dam_break_block(n=65536, solver="wcsph", precision="float32", kernel="cubic"
     return validate(raw, "<bench sph>")
 
 
-def bench_sph(n=65536, steps=20, backend="cpu", precision="float32", repeats=3, solver="wcsph", warmup=3):
+def time_steps(scene, backend, precision, steps, repeats, warmup):
+    """Time ``steps`` steps of ``scene`` ``repeats`` times, each on a fresh simulation after one
+    untimed step (the first list build is part of the set-up), after a compiling warm-up of
+    ``warmup`` steps; then a profiled run of the same steps. Returns ``(run, prof, walls,
+    compile_s)``: the last timed simulation, the profiled one, the wall seconds of each repeat and
+    the seconds of the warm-up. Shared by the SPH and PBF benchmarks."""
     from ...simulation import Simulation
-    scene = dam_break_block(n, solver, precision)
     t0 = time.perf_counter()
     sim = Simulation(scene, backend=backend, precision=precision)
     sim.step(warmup)
@@ -56,6 +60,12 @@ def bench_sph(n=65536, steps=20, backend="cpu", precision="float32", repeats=3, 
     prof.step(1)
     prof.timer.reset()
     prof.step(steps)
+    return run, prof, walls, compile_s
+
+
+def bench_sph(n=65536, steps=20, backend="cpu", precision="float32", repeats=3, solver="wcsph", warmup=3):
+    scene = dam_break_block(n, solver, precision)
+    run, prof, walls, compile_s = time_steps(scene, backend, precision, steps, repeats, warmup)
     best = min(walls)
     nf = run.fluid_count()
     vl = prof.nlist.stats() if prof.nlist is not None else None

@@ -13,7 +13,7 @@ export PARTICLESIM_CACHE_DIR ?= $(CURDIR)/.cache/particlesim
 export OMPI_ALLOW_RUN_AS_ROOT := 1
 export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
 
-.PHONY: run test test-mpi bench clean
+.PHONY: run test test-mpi bench clean browser
 
 $(STAMP): setup.cfg pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,11 +29,26 @@ run: $(STAMP)
 # tested with. Compiled kernels are cached on disk (particlesim/backend/cache.py), so the
 # ranks and the later rank counts load what the earlier runs compiled.
 MPI_RANKS ?= 1 2 3 4
-test: $(STAMP)
+test: $(STAMP) browser
 	$(PY) -m pytest -q -n 2 --dist loadfile --durations=25 tests
 	for p in $(MPI_RANKS); do echo "== mpirun -n $$p"; OMPI_MCA_mpi_yield_when_idle=1 \
 	    $(VENV)/bin/mpirun --oversubscribe -n $$p $(PY) -m pytest -q -p no:cacheprovider tests/mpi \
 	    || exit 1; done
+
+# The browser tests (tests/test_viewer.py) drive headless Chromium: installed here (Debian
+# package chromium) when it is missing and apt-get may run; otherwise this says why and the
+# browser tests skip, naming the reason, while the rest of the suite runs.
+browser:
+	@if command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1; then :; \
+	elif ! command -v apt-get >/dev/null 2>&1; then \
+	    echo "browser: no chromium and no apt-get here: the browser tests will skip"; \
+	elif [ "$$(id -u)" = 0 ]; then echo "== installing chromium (the browser tests)"; \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
+	    || echo "browser: apt-get install chromium failed: the browser tests will skip"; \
+	elif sudo -n true 2>/dev/null; then echo "== installing chromium (the browser tests)"; \
+	    (sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
+	    || echo "browser: apt-get install chromium failed: the browser tests will skip"; \
+	else echo "browser: no chromium, and installing it needs root (apt-get install chromium): the browser tests will skip"; fi
 
 bench: $(STAMP)
 	$(PY) -m particlesim.benchmarks

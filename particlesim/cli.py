@@ -384,6 +384,9 @@ def cmd_run(a):
           f"grid {sim.grid.build_kind if sim.grid is not None else 'none'}"
           + (f", {_thread_summary()}" if a.backend == "cpu" else ""))
     print(f"particles  {sim.n}")
+    neighbours = _neighbour_summary(sim)
+    if neighbours:
+        print(f"neighbours {neighbours}")
     print(f"steps      {steps} x dt {sim.dt:g} = t {sim.time:g}"
           + (f" (from step {total - steps})" if a.resume else "")
           + (f"   (dt/t_c = {sim.dt_over_tc():.3g}, {sim.substeps} substep(s))" if sim.dt_over_tc() > 0 else ""))
@@ -408,6 +411,19 @@ def cmd_run(a):
         from .render.command import render_after_run
         render_after_run(a.render, out, a)
     return 0
+
+
+def _neighbour_summary(sim):
+    """The run's neighbour search in words: the Verlet list (its skin, why, builds in passes) or
+    the 27-cell pass; None for a model without a grid."""
+    if getattr(sim, "grid", None) is None:
+        return None
+    nl, why = getattr(sim, "nlist", None), getattr(sim, "skin_choice", None)
+    if nl is None:
+        return "27-cell grid pass at every step" + (f"; skin {why}" if why else "")
+    st = nl.stats()
+    return (f"Verlet list{' (half: each contact once)' if st['half'] else ''}, skin {why or st['skin']}, "
+            f"{st['builds']} builds in {st['passes']} passes")
 
 
 def _write_failure(e, writing, sim, out, ckpt):
@@ -520,17 +536,26 @@ def cmd_bench(a):
         return 0
     if a.model == "pbf":  # 3-D PBF dam break, --n fluid particles, --iterations (docs/pbf.md)
         from .models.pbf.bench import bench_pbf, format_pbf
-        if a.n <= 0 or a.steps <= 0 or a.iterations <= 0:
+        iterations = 4 if a.iterations is None else a.iterations
+        if a.n <= 0 or a.steps <= 0 or iterations <= 0:
             return _fail("bench: --n, --steps and --iterations must be positive")
-        rec = bench_pbf(a.n, a.steps, a.backend, a.precision, a.repeats, a.iterations)
+        rec = bench_pbf(a.n, a.steps, a.backend, a.precision, a.repeats, iterations)
         print(dumps(rec) if a.json else format_pbf(rec))
         return 0
+    if a.model == "pbd":  # cloth (--body rope: a rope) of about --n particles (docs/performance.md)
+        from .bench import bench_pbd, format_pbd
+        iterations = 10 if a.iterations is None else a.iterations
+        if a.n <= 0 or a.steps <= 0 or iterations <= 0:
+            return _fail("bench: --n, --steps and --iterations must be positive")
+        rec = bench_pbd(a.n, a.steps, a.body, a.backend, a.precision, a.repeats, iterations)
+        print(dumps(rec) if a.json else format_pbd(rec))
+        return 0
     if a.model != "dem":
-        return _fail(f"bench: unknown case {a.model!r}; available: dem, fountain, boids, vicsek, sph, pbf, "
+        return _fail(f"bench: unknown case {a.model!r}; available: dem, fountain, boids, vicsek, sph, pbf, pbd, "
                      f"{', '.join(_MODEL_BENCHES)}, suite")
     if a.n <= 0 or a.steps <= 0:
         return _fail("bench: --n and --steps must be positive")
-    rec = bench_dem(a.n, a.steps, a.grid, a.hash, a.backend, a.precision, a.repeats, skin=a.skin or 0.0)
+    rec = bench_dem(a.n, a.steps, a.grid, a.hash, a.backend, a.precision, a.repeats, skin=a.skin)
     print(dumps(rec) if a.json else format_record(rec))
     return 0
 
@@ -594,11 +619,15 @@ def build_parser():
     b.add_argument("--repeats", type=int, default=3)
     b.add_argument("--skin", type=float, default=None,
                    help="boids and dem: Verlet list skin (default: the scene's; 0: the 27-cell loop every step)")
-    b.add_argument("--iterations", type=int, default=4, help="pbf: constraint iterations per step")
+    b.add_argument("--iterations", type=int, default=None,
+                   help="pbf and pbd: constraint iterations per step (default: pbf 4, pbd 10, the cloth scene's)")
+    b.add_argument("--body", choices=("cloth", "rope"), default="cloth", help="pbd: the body (default cloth)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
     from .render.command import add_parser as add_render_parser
     add_render_parser(sub)
+    from .viewer.command import add_parser as add_view_parser
+    add_view_parser(sub)       # particlesim view (particlesim.viewer, docs/viewer.md)
     return p
 
 

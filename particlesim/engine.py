@@ -185,46 +185,56 @@ class Engine:
         return self.dt / self.substeps / self.contact_time
 
     def _tiles(self):
-        n = max(self.state.n, 1)
-        tile = max(1, -(-n // 64))
-        return tile, -(-n // tile)
+        return self._reduction().tiles(self.state.n)
+
+    def _reduction(self):
+        """The engine's :class:`particlesim.reduction.TileReduction` (tiles, partial buffers)."""
+        r = getattr(self, "_tile_reduction", None)
+        if r is None or r.ks is not self.ks:
+            from .reduction import TileReduction
+            r = self._tile_reduction = TileReduction(self.be, self.ks)
+        return r
 
     def max_speed(self):
         """The largest speed over all particles (every rank's: collective under MPI)."""
         tile, nt = self._tiles()
-        out = self.be.zeros(nt, self.dtype)
+        red = self._reduction()
+        out = red.partials("max", nt, self.dtype)
         self.ks.launch("k_tile_max_speed2", nt, self.state["vel"], self.state.n, tile, out)
-        v2 = float(np.max(self.be.to_host(out))) if self.state.n else 0.0
+        v2 = float(np.max(red.finish("max", out, nt))) if self.state.n else 0.0
         return math.sqrt(self.ctx.allreduce(v2, "max"))
 
     def kinetic_energy(self):
         """Kinetic energy of this process's particles, sum of m |v|^2 / 2 (unit mass for models
         without ``inv_mass``; deterministic tile sums)."""
         tile, nt = self._tiles()
-        out = self.be.zeros(nt, self.dtype)
+        red = self._reduction()
+        out = red.partials("sum", nt, self.dtype)
         st = self.state
         if "inv_mass" in st.names:
             self.ks.launch("k_tile_kinetic", nt, st["vel"], st["inv_mass"], st.n, tile, out)
         else:
             self.ks.launch("k_tile_kinetic_unit", nt, st["vel"], st.n, tile, out)
-        return float(np.sum(self.be.to_host(out), dtype=np.float64))
+        return float(np.sum(red.finish("sum", out, nt), dtype=np.float64))
 
     def momentum(self):
         """Total momentum (3,) of this process's particles."""
         tile, nt = self._tiles()
-        out = self.be.zeros((3, nt), self.dtype)
+        red = self._reduction()
+        out = red.partials("sum3", nt, self.dtype)
         st = self.state
         self.ks.launch("k_tile_momentum", nt, st["vel"], st["inv_mass"], st.n, tile, out)
-        return np.sum(self.be.to_host(out).astype(np.float64), axis=1)
+        return np.sum(red.finish("sum3", out, nt).astype(np.float64), axis=1)
 
     def check_finite(self):
         """Raise :class:`SimulationError` naming the step and particle id of the first NaN/Inf
         (under MPI on every rank, naming the lowest bad id of all ranks)."""
         tile, nt = self._tiles()
-        out = self.be.zeros(nt, np.int64)
+        red = self._reduction()
+        out = red.partials("min_index", nt, np.int64)
         st = self.state
         self.ks.launch("k_tile_first_nonfinite", nt, st["pos"], st["vel"], st.n, tile, out)
-        bad = self.be.to_host(out)
+        bad = red.finish("min_index", out, nt)
         bad = bad[bad >= 0]
         pid = _NO_BAD
         if len(bad):
@@ -336,6 +346,18 @@ class Engine:
             self.time = self.step_count * self.dt
             if self.step_count % check == 0:
                 self.run_checks()
+
+    # -- live-tunable parameters (particlesim.tunables) -----------------------------------------
+    def tunables(self):
+        """The model's live-tunable parameters: name -> {"value", "min", "max", "label"}."""
+        from . import tunables
+        return tunables.describe(self)
+
+    def set_tunable(self, name, value):
+        """Set a tunable for the next step on (no recompile): KeyError for an unknown name,
+        ValueError for a value outside its [min, max]. Under MPI every rank makes the same call."""
+        from . import tunables
+        tunables.set_value(self, name, value)
 
     # -- checkpoints (particlesim.checkpoint) -----------------------------------------------------
     def checkpoint_extra(self):

@@ -21,6 +21,8 @@ Every attribute has a *role* that says where it goes besides this state:
 """
 import numpy as np
 
+from .scan import prefix_sum, tile_layout
+
 ROLES = ("persistent", "ghost", "scratch")
 
 #: name -> (components, 'real' or a numpy integer dtype, role), with units in the comments
@@ -76,6 +78,7 @@ class ParticleState:
         self.arrays = {}
         self._spare = {}
         self._src = None
+        self._offsets = None   # compaction's per-tile offsets (grown with the capacity)
         self.grow(capacity)
 
     def _shape_dtype(self, name, capacity):
@@ -119,6 +122,15 @@ class ParticleState:
                 self._put(old, new, 0, self.n)
             self.arrays[name] = new
         self.capacity = capacity
+        self._reserve_compaction()
+
+    def _reserve_compaction(self):
+        """Compaction's tile offsets and scan levels for the capacity: compaction runs every
+        step, and allocates only when the capacity grows."""
+        # a CPU layout has at most 256 tiles, and a smaller n may have more than the capacity
+        nt = max(tile_layout(self.capacity, self.be.name)[1], 256)
+        self._offsets = self.be.empty(nt + 1, np.int64)
+        prefix_sum(self.be, self._kernels()).reserve(nt)
 
     def __getitem__(self, name):
         return self.arrays[name]
@@ -201,11 +213,13 @@ class ParticleState:
         if n == 0:
             return 0
         ks = self._kernels()
-        tile = max(64, -(-n // 256))
-        nt = -(-n // tile)
-        offsets = self.be.zeros(nt + 1, np.int64)
+        tile, nt = tile_layout(n, self.be.name)
+        if self._offsets is None or self._offsets.shape[0] < nt + 1:
+            self._reserve_compaction()
+        offsets = self._offsets
         ks.launch("k_tile_count_flags", nt, flags, n, tile, offsets)
-        ks.launch("k_scan_exclusive", 1, offsets, nt)
+        prefix_sum(self.be, ks).scan_in_place(offsets, nt)   # the multi-block scan; offsets[nt] = kept
+        # the one device-to-host copy of a step with deaths: the next launches are sized by it
         kept = int(self.be.to_host(offsets[nt:nt + 1])[0])
         if kept == n:
             return n

@@ -1,5 +1,6 @@
 """`make bench` writes to out/ and touches the tracked docs only with --update-docs; its report
-states the load it measured. No real benchmark runs here: a one-record case stands in."""
+states the load it measured. No real benchmark runs here: a one-record case stands in (only
+`bench pbd` runs, on a 4 x 4 cloth and a 10-particle rope, to check its record's arithmetic)."""
 import pytest
 
 import particlesim.benchmarks as B
@@ -53,3 +54,20 @@ def test_load_sentence_states_what_was_measured():
     busy = dict(meta, case_load={"a": 5.6})
     assert "exceeded the cores by up to 3.6" in load_sentence(busy)
     assert load_sentence({}) == "load: not recorded"
+
+
+def test_bench_pbd_counts_particles_bonds_and_iterations():
+    """`particlesim bench pbd`: the record's rates are its counts over its best wall time (a 4 x 4
+    cloth: 24 structural, 18 shear and 16 bending bonds; a 10-particle rope: 9 links)."""
+    from particlesim.bench import bench_pbd, format_pbd
+    cloth = bench_pbd(n=16, steps=2, repeats=1, iterations=3, warmup=1)
+    assert cloth["shape"] == [4, 4] and cloth["n"] == 16 and cloth["bonds"] == 24 + 18 + 16
+    assert cloth["particle_steps_per_s"] == pytest.approx(16 * 2 / cloth["wall_s_min"])
+    assert cloth["bond_projections_per_s"] == pytest.approx(58 * 3 * 2 / cloth["wall_s_min"])
+    assert cloth["strain_max_after"] < 0.5     # the sheet is still whole after its steps
+    line = format_pbd(cloth)
+    assert "cloth 4 x 4 (16 particles, 58 bonds) iterations=3" in line and "bond projections/s" in line
+    rope = bench_pbd(n=10, steps=2, body="rope", repeats=1, iterations=3, warmup=1)
+    assert rope["n"] == 10 and rope["bonds"] == 9 and rope["shape"] == [10]
+    with pytest.raises(ValueError, match="cloth' or 'rope"):
+        bench_pbd(n=10, body="sheet")

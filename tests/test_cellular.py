@@ -1,6 +1,7 @@
 """Cellular growth (Klemmt): the rules on hand-made configurations, the k-nearest query,
 division of boundary cells only, ids, flatness, spacing after relaxation, and the same cell
-counts on CPU and CUDA and for 1 and 2 threads.
+counts on CPU and CUDA and for 1 and 2 threads; the nutrient rule (Lomas): a conservative
+exchange, the sources, division gated by the threshold with the nutrient split in halves.
 
 Sizes are small for the test budget: at most a few hundred cells (the CUDA simulator: 12
 cells, 12 steps)."""
@@ -20,11 +21,18 @@ from particlesim.scene import SceneError, validate
 D = 1.0
 
 
-def scene(cellular, box=5.0, dt=0.1, seed=3, name="<cellular test>"):
+def scene(cellular, box=5.0, dt=0.1, seed=3, name="<cellular test>", nutrient=None):
     raw = {"scene": {"model": "cellular", "dt": dt, "precision": "float64", "seed": seed},
            "box": {"lo": [-box, -box, -box], "hi": [box, box, box]},
            "cellular": {"distance": D, **cellular}}
+    if nutrient is not None:
+        raw["nutrient"] = nutrient
     return validate(raw, name)
+
+
+def nutrient(**kw):
+    """A ``[nutrient]`` section: the rule on, every term off unless given."""
+    return {"enabled": True, "source_rate": 0.0, "diffusion": 0.0, "consumption": 0.0, "threshold": 1e9, **kw}
 
 
 def explicit(positions, **kw):
@@ -170,11 +178,11 @@ def test_spacing_after_relaxation():
     assert min_distance(sim.state.to_host(("pos",))["pos"]) > 0.85 * D
 
 
-def line(count=12, **kw):
+def line(count=12, nut=None, **kw):
     base = {"init": "ring", "init_count": count, "dims": 2, "jitter": 0.05, "cooldown": 0.3,
             "division_rate": 3.0, "max_cells": 10000, "planarity_weight": 0.0}
     base.update(kw)
-    return scene(base, box=30.0, dt=0.05)
+    return scene(base, box=30.0, dt=0.05, nutrient=nut)
 
 
 def history(sim, steps):
@@ -185,15 +193,24 @@ def history(sim, steps):
     return counts
 
 
-def test_counts_cpu_equal_cuda():
+@pytest.mark.parametrize("fed", [False, True])
+def test_counts_cpu_equal_cuda(fed):
+    """The same counts and ids on CPU and the CUDA simulator; with the nutrient rule (a light
+    from +y, exchange, consumption, a threshold) the same amounts too."""
     from devices import cuda_available
     if not cuda_available():
         pytest.skip("no CUDA GPU and NUMBA_ENABLE_CUDASIM is not set")
-    sims = [CellularModel(line(12, cooldown=0.1), backend=b) for b in ("cpu", "cuda")]
-    counts = [history(s, 12) for s in sims]
+    nut = nutrient(initial=0.05, source="light", light_direction=[0.0, 1.0, 0.0], source_rate=2.0, diffusion=0.5,
+                   consumption=0.1, threshold=0.06) if fed else None
+    sims = [CellularModel(line(12, nut, cooldown=0.1), backend=b) for b in ("cpu", "cuda")]
+    # the simulator runs each launch as Python: 6 steps with the nutrient, enough to divide
+    counts = [history(s, 6 if fed else 12) for s in sims]
     assert counts[0] == counts[1] and counts[0][-1] > 12
     ids = [s.state.to_host(("id",))["id"] for s in sims]
     assert np.array_equal(ids[0], ids[1])
+    if fed:
+        c = [s.state.to_host(("cell_nut",))["cell_nut"] for s in sims]
+        np.testing.assert_allclose(c[0], c[1], rtol=1e-12, atol=1e-14)
 
 
 THREADS_SCRIPT = """
@@ -254,24 +271,128 @@ def test_scene_errors_name_the_key():
         scene({"init_radius": 8.0})
 
 
-@pytest.mark.parametrize("name", ["cellular_sheet", "cellular_line"])
+def test_nutrient_scene_errors_name_the_key():
+    with pytest.raises(SceneError, match=r"\[nutrient\] diffusion: diffusion \* dt must be at most 0.05"):
+        scene({}, dt=0.1, nutrient=nutrient(diffusion=1.0))
+    with pytest.raises(SceneError, match=r"\[nutrient\] consumption: consumption \* dt must be at most 1"):
+        scene({}, dt=0.1, nutrient=nutrient(consumption=20.0))
+    with pytest.raises(SceneError, match=r"\[nutrient\] light_direction: must not be zero"):
+        scene({}, nutrient=nutrient(source="light", light_direction=[0.0, 0.0, 0.0]))
+    with pytest.raises(SceneError, match=r"\[nutrient\] source: "):
+        scene({}, nutrient=nutrient(source="sun"))
+
+
+@pytest.mark.parametrize("name", ["cellular_sheet", "cellular_line", "cellular_nutrient"])
 def test_builtin_scenes_load(name):
     sc = ps.load_scene(name)
     assert sc["scene"]["model"] == "cellular"
 
 
-def test_checkpoint_resume_continues_bitwise(tmp_path):
-    """A resumed run keeps the id counter and every cell: the same cells as the unbroken run."""
+@pytest.mark.parametrize("fed", [False, True])
+def test_checkpoint_resume_continues_bitwise(tmp_path, fed):
+    """A resumed run keeps the id counter and every cell (with the nutrient rule, its amounts):
+    the same cells as the unbroken run."""
     from particlesim.engine import Engine
-    a = CellularModel(line(16, cooldown=0.1, division_rate=10.0))
+    nut = nutrient(initial=0.1, source_rate=1.0, diffusion=0.5, threshold=0.1) if fed else None
+    a = CellularModel(line(16, nut, cooldown=0.1, division_rate=10.0))
     a.step(20)
     a.save_checkpoint(str(tmp_path / "ck.h5"))
     b = Engine.from_checkpoint(str(tmp_path / "ck.h5"))
     assert b.next_id == a.next_id
     a.step(30)
     b.step(30)
-    names = ("pos", "id", "cell_gen", "cell_born")
+    names = ("pos", "id", "cell_gen", "cell_born") + (("cell_nut",) if fed else ())
     ha, hb = a.state.to_host(names), b.state.to_host(names)
     assert a.n == b.n > 48
     for k in names:
         assert np.array_equal(ha[k], hb[k]), k
+
+
+# -- the nutrient rule (Lomas) ---------------------------------------------------------------------
+
+def hexagon_and_line():
+    """A hexagon (centre 0, rim 1..6, 1 d apart) and a line of 3 cells (7..9) apart from it."""
+    return hexagon([0, 0, 0]) + [np.array([x, -3.0, 0.0]) for x in (2.0, 3.0, 4.0)]
+
+
+def within(pos, r):
+    p = np.asarray(pos, float)
+    d2 = np.sum((p[:, None, :] - p[None, :, :]) ** 2, axis=2)
+    np.fill_diagonal(d2, np.inf)
+    return d2 < r * r
+
+
+def test_nutrient_off_adds_nothing():
+    """Without ``[nutrient]`` the run stores no nutrient, writes none and reports none."""
+    sim = CellularModel(scene(explicit(hexagon([0, 0, 0]), planarity_weight=0.0)))
+    assert "cell_nut" not in sim.state.names and "cell_lap" not in sim.state.names
+    assert "cell_nut" not in sim.frame_names and "total_nutrient" not in sim.observables()
+
+
+def test_nutrient_exchange_is_conservative():
+    """The pass's exchange sum of each cell is sum_j (c_j - c_k) over its neighbours within the
+    neighbour radius (by hand); what one cell gains the other loses, so over 10 steps of
+    exchange alone the total stays at its start (to 1e-12) while the amounts even out. (On
+    CUDA: test_counts_cpu_equal_cuda[True], the same amounts as the CPU's.)"""
+    pos = hexagon_and_line()
+    c0 = np.array([3.0, 0.0, 1.0, 0.0, 2.0, 0.5, 0.0, 4.0, 0.0, 1.0])
+    sc = scene(explicit(pos, planarity_weight=0.0, neighbour_radius=1.2, division_rate=0.0),
+               nutrient=nutrient(diffusion=0.4))
+    sim = CellularModel(sc)
+    sim.state.set(sim.n, cell_nut=c0)
+    sim.neighbour_pass()
+    lap = sim.state.to_host(("cell_lap",))["cell_lap"]
+    nb = within(pos, 1.2)
+    np.testing.assert_allclose(lap, [np.sum(c0[nb[k]] - c0[k]) for k in range(len(pos))], rtol=0, atol=1e-12)
+    sim.step(10)
+    c = sim.state.to_host(("cell_nut",))["cell_nut"]
+    assert abs(c.sum() - c0.sum()) < 1e-12 * c0.sum()
+    assert np.ptp(c[:7]) < 0.5 * np.ptp(c0[:7]) and np.ptp(c[7:]) < 0.5 * np.ptp(c0[7:])
+    assert c.min() >= 0
+
+
+def test_nutrient_sources_and_consumption():
+    """One step changes the total by dt (sources - consumption c) exactly as stated (the
+    exchange adds nothing): a constant rate for every cell; with the light source from +x only
+    the cells whose open side (offset from their neighbours' centroid) faces +x are fed,
+    ``rate clamp(u . x / (d / 2), 0, 1)``: the rim cells 1, 2 and 6 of the hexagon and the +x
+    end of the line (9), not the hexagon's centre nor the line's middle (offset 0), nor the -x
+    side."""
+    pos = hexagon_and_line()
+    c0 = np.linspace(0.2, 2.0, len(pos))
+    dt = 0.1
+    sim = CellularModel(scene(explicit(pos, planarity_weight=0.0, neighbour_radius=1.2, division_rate=0.0), dt=dt,
+                              nutrient=nutrient(source_rate=0.5, diffusion=0.3, consumption=0.2)))
+    sim.state.set(sim.n, cell_nut=c0)
+    sim.step(1)
+    expect = c0.sum() + dt * (0.5 * len(pos) - 0.2 * c0.sum())
+    assert math.isclose(sim.total_nutrient(), expect, rel_tol=1e-13)
+    lit = CellularModel(scene(explicit(pos, planarity_weight=0.0, neighbour_radius=1.2, division_rate=0.0), dt=dt,
+                              nutrient=nutrient(source="light", light_direction=[2.0, 0.0, 0.0], source_rate=0.5)))
+    lit.state.set(lit.n, cell_nut=c0)
+    lit.step(1)
+    h = lit.state.to_host(("cell_nut", "cell_out"))
+    gain = h["cell_nut"] - c0
+    np.testing.assert_allclose(gain, dt * 0.5 * np.clip(h["cell_out"][:, 0] / (0.5 * D), 0, 1), rtol=1e-12,
+                               atol=1e-15)
+    assert np.nonzero(gain > 1e-3)[0].tolist() == [1, 2, 6, 9]
+
+
+def test_division_needs_the_threshold_and_splits_the_nutrient(backend):
+    """Of the hexagon's ready rim cells only those with at least the threshold divide; parent
+    and daughter each keep half of the parent's nutrient, so division leaves the total as it
+    was. Frames carry the amounts as ``nutrient`` and colour by them."""
+    c0 = np.array([3.0, 1.5, 0.5, 1.5, 0.5, 1.0, 0.5])
+    sc = scene(explicit(hexagon([0, 0, 0]), division_rate=1e6, planarity_weight=0.0, neighbour_radius=1.2,
+                        max_cells=100), nutrient=nutrient(threshold=1.0))
+    sim = CellularModel(sc, backend=backend)
+    sim.state.set(sim.n, cell_nut=c0)
+    sim.step(1)
+    h = sim.state.to_host(("cell_nut", "cell_gen", "id"))
+    assert np.nonzero(h["cell_gen"][:7])[0].tolist() == [1, 3, 5]
+    assert sim.n == 10 and h["id"].tolist() == list(range(10))
+    np.testing.assert_array_equal(h["cell_nut"], [3.0, 0.75, 0.5, 0.75, 0.5, 0.5, 0.5, 0.75, 0.75, 0.5])
+    assert sim.total_nutrient() == c0.sum()
+    fr = sim.frame_extra(sim.host_state(sim.frame_names))
+    assert np.array_equal(fr["nutrient"], h["cell_nut"]) and fr["color"].shape == (10, 3)
+    assert np.argmax(fr["color"][:, 0]) == 0        # the most nutrient: the red end of the ramp

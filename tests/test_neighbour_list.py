@@ -479,7 +479,7 @@ def test_dem_contacts_through_the_list_equal_the_grid_loop(build):
     from particlesim.scene import load_scene
     from particlesim.simulation import Simulation
     ov = ["particles.count=512", "scene.precision='float64'", f"collisions.grid='{build}'"]
-    plain = Simulation(load_scene("cube", ov))
+    plain = Simulation(load_scene("cube", ov + ["collisions.skin=0"]))
     listed = Simulation(load_scene("cube", ov + ["collisions.skin=0.004"]))
     assert plain.nlist is None and listed.nlist is not None
     plain.step(300)
@@ -570,3 +570,24 @@ def test_dem_half_list_equals_full_list():
     a, b = half.host_state(("pos", "vel")), full.host_state(("pos", "vel"))
     np.testing.assert_allclose(a["pos"], b["pos"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(a["vel"], b["vel"], rtol=0, atol=1e-12 * np.abs(b["vel"]).max())
+
+
+def test_dem_auto_skin_choice():
+    """``[collisions] skin = "auto"`` (the default): a half list of 0.125 x the contact distance on
+    the CPU; none when the start's fastest sphere would rebuild it every step or two, with
+    ``[[pour]]`` births, or explicitly off (0)."""
+    from particlesim.models.dem.model import AUTO_SKIN_FRACTION
+    from particlesim.scene import load_scene
+    from particlesim.simulation import Simulation
+    ov = ["particles.count=64"]
+    sim = Simulation(load_scene("cube", ov))
+    r = sim._radius
+    assert sim.nlist is not None and sim.nlist.skin == pytest.approx(AUTO_SKIN_FRACTION * 2 * r)
+    assert sim.nlist.half and sim.skin_choice.startswith("auto: ")
+    # a start whose fastest sphere moves half the skin per step: no list
+    fast = 0.5 * AUTO_SKIN_FRACTION * 2 * r / 0.04
+    vel = [[fast, 0.0, 0.0]] + [[0.0, 0.0, 0.0]] * 63
+    sim = Simulation(load_scene("cube", ov + [f"particles.velocities={vel}"]))
+    assert sim.nlist is None and "fastest sphere" in sim.skin_choice
+    assert Simulation(load_scene("cube", ov + ["collisions.skin=0"])).nlist is None
+    assert Simulation(load_scene("pour_spheres")).nlist is None

@@ -164,7 +164,8 @@ def test_coincident_particles_separate_deterministically():
 def test_dense_packing_overflows_atomic_cells_without_loss():
     ov = ["particles.init='random'", "particles.region_lo=[-0.1, -0.1, -0.1]",
           "particles.region_hi=[0.1, 0.1, 0.1]", "collisions.max_per_cell=1",
-          "particles.overlap='allow'"]  # overlapping on purpose: cells over-full
+          "particles.overlap='allow'",  # overlapping on purpose: cells over-full
+          "collisions.skin=0"]  # the grid's own pass, at every step
     res = {}
     for grid in ("atomic", "sort"):
         with warnings.catch_warnings(record=True) as w:

@@ -133,6 +133,23 @@ def _explicit(real):
         # tests/test_rng.py (seed, ids, purpose, step, lane, out)
         "k_rand_uniform": [[_S(I), iv, _S(I), _S(I), _S(I), s]],
         "k_rand_normal": [[_S(I), iv, _S(I), _S(I), _S(I), s]],
+        # radix.py: the CPU's tile-major histogram, row scan and scatter (CUDA sorts digit-major):
+        # (keys, n, tile, shift, mask, ntiles, hist), (hist, ntiles, radix, totals),
+        # (keys, vals, n, tile, shift, mask, ntiles, hist, totals, keys_out, vals_out)
+        "k_radix_hist": [[fl, _S(I), _S(I), _S(I), _S(I), _S(I), fl]],
+        "k_radix_scan_rows": [[fl, _S(I), _S(I), fl]],
+        "k_radix_scatter": [[fl, fl, _S(I), _S(I), _S(I), _S(I), _S(I), fl, fl, fl, fl]],
+        # scan.py scan_in_place (arr, m, tile, sums): radix histograms (int32), compaction offsets (int64)
+        "k_tile_offsets_in_place": [[fl, _S(I), _S(I), iv], [iv, _S(I), _S(I), iv]],
+        # scan.py, models/reeves/model.py _divide (src, s0, dst, d0)
+        "k_copy_int": [[iv, _S(I), iv, _S(I)], [iv, _S(I), fl, _S(I)], [fl, _S(I), iv, _S(I)]],
+        # reduction.py finish (part, m, tile, out): levels 2+ of a reduction over more than 64 tiles
+        "k_tile_sum_partials": [[s, _S(I), _S(I), _A("float64", 1)],
+                                [_A("float64", 1), _S(I), _S(I), _A("float64", 1)]],
+        "k_tile_sum_partials3": [[v, _S(I), _S(I), _A("float64", 2)],
+                                 [_A("float64", 2), _S(I), _S(I), _A("float64", 2)]],
+        "k_tile_max_partials": [[s, _S(I), _S(I), s]],
+        "k_tile_min_index": [[iv, _S(I), _S(I), iv]],
     }
 
 

@@ -7,8 +7,9 @@ moves its attributes with the gather kernels (``k_gather_vec`` for 3-row vectors
 division all reuse one path (:meth:`particlesim.state.ParticleState.permute`). Deterministic:
 no atomics.
 
-:func:`k_tile_sum` / :func:`k_tile_offsets` with ``k_scan_exclusive`` are the same tiled scan
-over integer counts (births per parent, particles per message): see :mod:`particlesim.scan`.
+:func:`k_tile_sum` / :func:`k_tile_offsets` (with ``k_scan_exclusive`` at the top level) are the
+levels of the multi-block scan over integer counts (births per parent, particles per message,
+radix histograms): see :mod:`particlesim.scan`.
 """
 from ..backend.registry import kernel
 
@@ -90,10 +91,32 @@ def k_tile_sum(i, cnt, n, tile, sums):
 @kernel
 def k_tile_offsets(i, cnt, n, tile, sums, off):
     """off[k] = exclusive prefix sum of cnt at k, for k in tile i of [0, n); ``sums`` holds the
-    exclusively scanned tile sums (``k_tile_sum`` then ``k_scan_exclusive``)."""
+    exclusively scanned tile sums (``k_tile_sum``, then a scan of the sums); ``off`` is not
+    ``cnt`` (see ``k_tile_offsets_in_place``)."""
     s = sums[i]
     b = i * tile
     e = min(b + tile, n)
     for k in range(b, e):
         off[k] = s
         s += cnt[k]
+
+
+@kernel
+def k_tile_offsets_in_place(i, arr, n, tile, sums):
+    """arr[k] <- exclusive prefix sum of arr at k, for k in tile i of [0, n) (``k_tile_offsets``
+    with ``off`` = ``cnt``: its own kernel, because the CPU compiler may assume two array
+    arguments do not alias and move a load past the store)."""
+    s = sums[i]
+    b = i * tile
+    e = min(b + tile, n)
+    for k in range(b, e):
+        c = arr[k]
+        arr[k] = s
+        s += c
+
+
+@kernel
+def k_copy_int(i, src, s0, dst, d0):
+    """dst[d0 + i] = src[s0 + i]: moves a scan's total from one level's buffer to the next
+    without a round trip through the host."""
+    dst[d0 + i] = src[s0 + i]

@@ -80,6 +80,17 @@ def save(par, path):
                     np.int64)
     grids = np.zeros((size, 2), np.int64) if rank == 0 else None
     comm.Gather(mine, grids, root=0)
+    # the Verlet list's reference positions (owned rows, slot order), if every rank keeps its
+    # list: a same-P resume rebuilds that very list (MPISimulation._restore_list)
+    ref = par.list_reference()
+    keep = bool(comm.allreduce(ref is not None, op=MPI.LAND))
+    ref_all = None
+    if keep:
+        if rank == 0:
+            ref_all = np.empty((total, 3), np.float64)
+            comm.Gatherv(ref, [ref_all, counts * 3], root=0)
+        else:
+            comm.Gatherv(ref, None, root=0)
     # model state beyond the particles: must be the same on every rank (it is per-run state)
     extra = sim.checkpoint_extra()
     extras = comm.gather(extra, root=0)
@@ -91,11 +102,12 @@ def save(par, path):
                    f"({sorted(extra)}) that differs on ranks {bad}: it cannot be checkpointed under MPI")
         else:
             try:
-                _write_root(par, path, gathered, counts, grids, extra)
+                _write_root(par, path, gathered, counts, grids, extra, ref_all)
             except Exception as e:  # noqa: BLE001 - every rank must hear of it, not wait for it
                 err = f"{path}: cannot write the checkpoint ({type(e).__name__}: {e})"
     _raise_everywhere(comm, err)
     comm.Barrier()
+    return keep
 
 
 def _same_extra(a, b):
@@ -104,7 +116,7 @@ def _same_extra(a, b):
     return all(np.array_equal(np.asarray(a[k]), np.asarray(b[k])) for k in a)
 
 
-def _write_root(par, path, gathered, counts, grids, extra):
+def _write_root(par, path, gathered, counts, grids, extra, list_ref=None):
     sim, dec = par.sim, par.dec
     ids = gathered["id"]
     order = np.argsort(ids, kind="stable")          # file row k holds rank-order particle order[k]
@@ -129,6 +141,11 @@ def _write_root(par, path, gathered, counts, grids, extra):
         m.create_dataset("rows", data=rows.astype(np.int64))
         m.create_dataset("grid_sort", data=grids[:, 0].astype(np.int8))
         m.create_dataset("max_per_cell", data=grids[:, 1])
+        # the step of the next balance check (-1: not yet set): a list keeps it pending
+        m.attrs["next_balance"] = -1 if par._next_balance is None else int(par._next_balance)
+        if list_ref is not None:
+            # file row k: the position of particle k (id order) at its rank's last list build
+            m.create_dataset("verlet_ref", data=list_ref[order])
 
     write(sim, path, arrays, len(ids), grid, extra, more)
 
@@ -151,7 +168,8 @@ def load(path, backend="cpu", comm=None, **kw):
             # what every rank needs (small): not the particle arrays, not the per-particle rows
             meta = {k: v for k, v in contents.items() if k != "state"}
             if meta["mpi"] is not None:
-                meta["mpi"] = {k: v for k, v in meta["mpi"].items() if k != "rows"}
+                meta["mpi"] = {k: v for k, v in meta["mpi"].items() if k not in ("rows", "verlet_ref")}
+                meta["mpi"]["has_verlet_ref"] = "verlet_ref" in contents["mpi"]
         except CheckpointError as e:
             err = str(e)
     _raise_everywhere(comm, err)
@@ -228,6 +246,16 @@ def restore(par, c, meta):
         else:
             comm.Scatterv(None, recv, root=0)
         local[name] = recv
+    if same and m.get("has_verlet_ref"):
+        recv = np.empty((int(counts[rank]), 3), np.float64)
+        if rank == 0:
+            comm.Scatterv([np.ascontiguousarray(np.asarray(c["mpi"]["verlet_ref"], np.float64)[rows]), counts * 3],
+                          recv, root=0)
+        else:
+            comm.Scatterv(None, recv, root=0)
+        par._list_restore = recv
+    if same and int(m.get("next_balance", -1)) >= 0:
+        par._next_balance = int(m["next_balance"])
     _finish_restore(par, local, int(counts[rank]), meta, same)
 
 

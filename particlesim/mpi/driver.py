@@ -138,6 +138,8 @@ class MPISimulation:
         self.n_ghost = 0
         self._plan_n = None  # (owned, ghosts) of the last exchange: what a kept Verlet list indexes
         self._next_balance = None  # step of the next balance check (set from the first step's count)
+        self._list_restore = None  # a resumed run's Verlet list reference (owned, (n, 3)), until its first pass
+        self._vgrid = None  # rank 0's grid for passes over the gathered state (output)
         sim.ctx = self  # the model's step now runs against this rank's context
         if self.size > 1:
             # keep this rank's particles (they are in id order) and balance the initial load
@@ -202,6 +204,8 @@ class MPISimulation:
             self.n_owned = self.sim.state.n
             self.migrator.migrate()
             self.n_owned = self.sim.state.n
+            if getattr(self.sim, "nlist", None) is not None:
+                self.sim.nlist.invalidate()   # the particles changed slots
         return before
 
     def slab_counts(self):
@@ -218,6 +222,68 @@ class MPISimulation:
                  and sim.nlist.valid(st.n, st["pos"], sim.grid))
         return bool(self.comm.allreduce(bool(local), op=MPI.LAND))
 
+    def _restore_list(self):
+        """The first pass after a same-P resume whose checkpoint holds every rank's Verlet list
+        reference (the owned particles' positions at the list's last build, in slot order). If the
+        list is still valid on every rank (as the uninterrupted run tests at this step), the
+        ghosts are exchanged anew at the build's positions (every owner sends what it sent at the
+        build: the same ghosts in the same slots), the list is built from those positions, and the
+        positions are put back (owned here, ghosts refreshed): the uninterrupted run's state, bit
+        for bit. Otherwise the pass rebuilds as that run does. Collective; True: restored (inside
+        the pass block, ``state.n`` = owned + ghosts)."""
+        from mpi4py import MPI
+        sim, st, be = self.sim, self.sim.state, self.sim.be
+        ref_owned, self._list_restore = self._list_restore, None
+        n = st.n
+        local = n == self._n_after == len(ref_owned)
+        if local and n:
+            nl = sim.nlist
+            ref = be.zeros(st["pos"].shape, st["pos"].dtype)
+            be.copy_into(ref, np.ascontiguousarray(np.pad(ref_owned.T, ((0, 0), (0, ref.shape[1] - n))),
+                                                   st["pos"].dtype))
+            ks = nl._build_set(sim.grid)
+            flag = be.zeros(1, np.int32)
+            ks.launch("k_list_moved", n, st["pos"], ref, sim.grid.gp, sim.grid.gi, nl._half2, flag)
+            local = int(be.to_host(flag)[0]) == 0
+        if not self.comm.allreduce(bool(local), op=MPI.LAND):
+            sim.nlist.invalidate()
+            return False
+        t = time.perf_counter()
+        pos = st["pos"]
+        host = be.to_host(pos).copy()
+        current = host[:, :n].copy()
+        host[:, :n] = ref_owned.T
+        be.copy_into(pos, be.asarray(host, pos.dtype))
+        self.migrator._scratch(max(n, 1))
+        self.migrator.classify(0, n)
+        self.n_ghost = self.halo.exchange(self.migrator.cells, n)
+        st.n = n + self.n_ghost
+        at_build = be.to_host(st["pos"])[:, :st.n].copy()
+        sim.nlist.restore(st.n, at_build)
+        host = be.to_host(st["pos"]).copy()
+        host[:, :n] = current
+        be.copy_into(st["pos"], be.asarray(host, pos.dtype))
+        self.halo.refresh(("pos",))
+        self._plan_n = (self.n_owned, self.n_ghost)
+        self.exchange_s += time.perf_counter() - t
+        return True
+
+    def list_reference(self):
+        """This rank's owned particles' positions at its Verlet list's last build ((n_owned, 3),
+        float64, slot order) if the list is current (kept since then, ghosts included), else None.
+        What a checkpoint stores so that a same-P resume rebuilds the very list (``_restore_list``)."""
+        sim, st = self.sim, self.sim.state
+        nl = getattr(sim, "nlist", None)
+        if nl is None or sim.grid is None:
+            return None
+        ref = nl.reference(sim.grid)
+        if self.size == 1:
+            return None if ref is None or ref[0] != st.n else np.ascontiguousarray(ref[1][:, :st.n].T, np.float64)
+        if not self.dec.layers or ref is None or st.n != self._n_after or self._plan_n != (self.n_owned, self.n_ghost) \
+                or ref[0] != self.n_owned + self.n_ghost:
+            return None
+        return np.ascontiguousarray(ref[1][:, :st.n].T, np.float64)
+
     # -- the step context (particlesim.context) ---------------------------------------------------
     parallel = True
 
@@ -231,9 +297,23 @@ class MPISimulation:
         ``reuse`` to give the list. Inside, ``state.n`` counts owned particles and ghosts."""
         sim, st = self.sim, self.sim.state
         if self.size == 1:
+            if self._list_restore is not None:
+                # one rank: the serial resume (the list rebuilt from the build's positions)
+                ref, self._list_restore = self._list_restore, None
+                if getattr(sim, "nlist", None) is not None and len(ref) == st.n:
+                    sim.nlist.restore(st.n, np.ascontiguousarray(ref.T, sim.dtype))
             yield reuse
             return
         if getattr(sim, "nlist", None) is not None and self.dec.layers:
+            if self._list_restore is not None and self._restore_list():
+                # a resumed run: the checkpointed run's list, ghosts and slots, rebuilt from the
+                # positions of its last build (below), and kept as the uninterrupted run keeps it
+                try:
+                    yield True
+                finally:
+                    st.n = self.n_owned
+                    self._n_after = st.n
+                return
             if self._list_reusable():
                 t = time.perf_counter()
                 st.n = self.n_owned + self.n_ghost
@@ -373,11 +453,15 @@ class MPISimulation:
         sim = self.sim
         st = ParticleState(sim.be, sim.dtype, max(len(full["id"]), 1), sim.state.names)
         st.set(len(full["id"]), **full)
-        saved, saved_ctx, saved_list = sim.state, sim.ctx, sim.nlist
-        sim.state = st  # the rank's grid is the serial lattice: it serves the whole state too
-        # the gathered state is a serial view: no collective (only this rank is here), and the
-        # rank's Verlet list stays the rank's (the view's pair passes use the plain grid)
+        saved, saved_ctx, saved_list, saved_grid = sim.state, sim.ctx, sim.nlist, sim.grid
+        sim.state = st
+        # the gathered state is a serial view: no collective (only this rank is here); the rank's
+        # Verlet list and grid stay the rank's (the view's pair passes build a grid of their own on
+        # the serial lattice: an output step must not re-sort the rank's grid, or its list would
+        # be rebuilt at a step where the run without that output keeps it)
         sim.ctx, sim.nlist = SerialContext(sim), None
+        if saved_grid is not None:
+            sim.grid = self._view_grid(st.n)
         last = getattr(self, "_last_sum", None)
         saved_last = getattr(sim, "last", None)
         if last is not None:
@@ -385,9 +469,20 @@ class MPISimulation:
         try:
             return fn()
         finally:
-            sim.state, sim.ctx, sim.nlist = saved, saved_ctx, saved_list
+            sim.state, sim.ctx, sim.nlist, sim.grid = saved, saved_ctx, saved_list, saved_grid
             if last is not None:
                 sim.last = saved_last
+
+    def _view_grid(self, n):
+        """Rank 0's grid for the gathered state (the serial lattice), kept between output steps."""
+        from ..grid import UniformGrid
+        g0, sim = self._g0, self.sim
+        if self._vgrid is None:
+            self._vgrid = UniformGrid(sim.be, sim.kernel_set, g0["lo"], g0["hi"], g0["cutoff"], g0["periodic"],
+                                      g0["build"], g0["hash"], sim.dtype, max(n, 1), g0["max_per_cell"],
+                                      g0["x_split"])
+        self._vgrid.reserve(max(n, 1))
+        return self._vgrid
 
     def _sum_last(self):
         """The model's last-step event counts (``sim.last``: births, deaths, children) summed over
@@ -413,12 +508,16 @@ class MPISimulation:
         With ``[output] layout = "per-rank"`` (or "auto" above its size, or "mpio") every rank
         writes its own file in parallel and rank 0 a small manifest (particlesim.io.perrank)."""
         from . import checkpoint
+        kept = False
         if self.output_layout() != "gathered":
             from ..io import perrank
             perrank.save_checkpoint(self, path)
         else:
-            checkpoint.save(self, path)
-        self.sim._after_checkpoint()
+            kept = checkpoint.save(self, path)
+        if not kept:
+            # the file holds no Verlet list reference: this run rebuilds its list at its next
+            # step, as the resumed run will (both then sum the same pairs in the same order)
+            self.sim._after_checkpoint()
 
     def output_layout(self):
         """The layout this run writes ("gathered", "per-rank" or "mpio"; ``[output] layout``,

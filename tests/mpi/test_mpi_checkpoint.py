@@ -78,6 +78,8 @@ def _shift_bounds(par):
     par._update_lattice()
     par.migrator.migrate()
     par.n_owned = par.sim.state.n
+    if par.sim.nlist is not None:
+        par.sim.nlist.invalidate()   # as a rebalance does: the particles changed slots
 
 
 @pytest.fixture(scope="module")
@@ -290,3 +292,42 @@ def test_cli_checkpoint_and_resume_under_mpirun(comm, shared, capsys):
     capsys.readouterr()
     assert _main(["run", "--resume", bad]) == 2          # every rank: a clean exit, no hang
     assert "cli-junk.h5" in capsys.readouterr().err
+
+
+def test_verlet_list_resume_equals_the_run_without_output(comm, shared):
+    """With a Verlet list kept across the checkpoint step: the run that wrote observables and a
+    checkpoint, the run that wrote nothing and the run resumed from the file are bit for bit the
+    same (the file holds each rank's list reference, the output passes leave the rank's grid alone)."""
+    raw = mixing_raw(n=400, seed=9, speed=0.0002)
+    raw["collisions"]["skin"] = 0.00625
+    raw["mpi"] = {"balance_every": 6, "balance_threshold": 1.01}
+    sc = scene_from_text(_toml(raw), "<mpi list checkpoint scene>")
+    path = os.path.join(shared, "list.ckpt.h5")
+    a = MPISimulation(sc)
+    a.step(7)
+    a.observables()
+    a.step(6)
+    builds_at_k = a.sim.nlist.builds
+    a.save_checkpoint(path)
+    a.step(1)
+    kept = a.sim.nlist.builds == builds_at_k      # not rebuilt because of the checkpoint
+    a.step(12)
+    b = MPISimulation(sc)
+    b.step(26)
+    c = MPISimulation.from_checkpoint(path)
+    c.step(13)
+    ha, hb, hc = a.gather(), b.gather(), c.gather()
+    ok, msg = True, ""
+    if comm.rank == 0:
+        for name in ha:
+            if not (np.array_equal(ha[name], hb[name]) and np.array_equal(hc[name], hb[name])):
+                ok, msg = False, f"{name}: the written, unwritten and resumed runs differ"
+                break
+        with h5py.File(path, "r") as f:
+            if "verlet_ref" not in f["mpi"]:
+                ok, msg = False, "the checkpoint holds no Verlet list reference"
+    collective_assert(comm, ok, msg)
+    builds = comm.allgather((a.sim.nlist.builds, b.sim.nlist.builds))
+    collective_assert(comm, all(x == builds[0] for x in builds) and builds[0][0] == builds[0][1] and kept,
+                      f"Verlet list builds (written run, unwritten run) per rank: {builds}; kept: {kept}")
+    collective_assert(comm, 2 < builds[0][1] < 26, f"{builds[0][1]} builds in 26 steps: the test needs a kept list")

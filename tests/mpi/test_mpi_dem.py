@@ -82,3 +82,26 @@ def test_rebalance_from_one_slab(comm):
     h = par.gather(("id",))
     ok = comm.rank != 0 or np.array_equal(h["id"], np.arange(sc["particles"]["count"]))
     collective_assert(comm, ok, "ids lost or duplicated after rebalancing")
+
+
+@pytest.mark.filterwarnings("ignore:.*overlap the \\[collider\\]")
+def test_dem_collider_equals_serial(comm):
+    """The collider is a parameter every rank holds: a moving, then moved, collider gives the
+    serial trajectory."""
+    from particlesim.scene import scene_from_text
+    base = mixing_scene(300, ("periodic", "periodic", "periodic"), mpi={"axis": "x"}, seed=11)
+    sc = scene_from_text(base.text + "\n[collider]\ncenter = [-0.1, 0.0, 0.0]\nradius = 0.06\n"
+                         "velocity = [0.005, 0.0, 0.0]\nrestitution = 0.7\n", "<mpi collider>")
+    ser, par = Simulation(sc), MPISimulation(sc)
+    ok, msg = True, ""
+    for k in range(0, 20, 10):
+        if k == 10:
+            for sim in (ser, par.sim):
+                sim.move_collider(sim.collider.center + [0.0, 0.004, 0.0])
+        ser.step(10)
+        par.step(10)
+        good, m = compare_to_serial(par, ser, k + 10, ("pos", "vel"), {"pos": 0.4, "vel": 0.1}, RTOL)
+        if not good and ok:
+            ok, msg = False, m
+    collective_assert(comm, ok, msg)
+    assert np.array_equal(par.sim.collider.center, ser.collider.center)

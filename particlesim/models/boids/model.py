@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from ... import rng
+from ... import rng, tunables
 from ...engine import Engine
 from ...grid import UniformGrid
 from ...model_registry import register_model
@@ -185,6 +185,10 @@ class BoidsSimulation(Engine):
         if self.dims == 2:
             periodic[2] = False  # one layer of cells in z: the plane of a 2-D flock
         skin = self._reach(b)[1]
+        if b["skin"] is None and self.be.name != "cpu":
+            # CUDA by default: the 27-cell pass at every step, as the DEM's "auto" (the list's
+            # rebuild test would be read back by the host at every step)
+            skin = 0.0
         if skin > 0 and self.rules == "vicsek":
             raise SceneError(src, "boids", "skin", "the Vicsek rules take no Verlet list (skin = 0)")
         self.skin = float(skin)
@@ -385,6 +389,33 @@ class BoidsSimulation(Engine):
                                                      {"pair_init": "boids_nn_init", "pair_term": "boids_nn_term"})
         ks.launch("k_boids_nn", st.n, gp, self.grid.gi, table, order, data, self.nn_mp, st["boid_nn2"],
                   st["boid_close"])
+
+    # -- live-tunable parameters (particlesim/tunables.py) --------------------------------------
+    #: tunable -> its index in ``bp``: the Reynolds rule weights (dimensionless), Vicsek's noise
+    _TUNED = {"reynolds": {"separation_weight": kb.BOIDS_BP_WSEP, "alignment_weight": kb.BOIDS_BP_WALI,
+                           "cohesion_weight": kb.BOIDS_BP_WCOH, "obstacle_weight": kb.BOIDS_BP_WOBS,
+                           "goal_weight": kb.BOIDS_BP_WGOAL},
+              "vicsek": {"eta": kb.BOIDS_BP_ETA}}
+
+    def tunable_parameters(self):
+        """The rule weights (Reynolds; obstacle and goal weights when the scene has obstacles, a
+        goal or a path), each from 0 to 4 times its scene value or 4; Vicsek: the noise eta in
+        [0, 2 pi]."""
+        b, out = tunables.origin(self)["boids"], []
+        for key, col in self._TUNED[self.rules].items():
+            if key == "obstacle_weight" and not (self.n_spheres or self.n_planes):
+                continue
+            if key == "goal_weight" and not self.n_path:
+                continue
+            hi = 2 * math.pi if key == "eta" else max(4.0, 4 * float(b[key]))
+            label = "Vicsek angular noise eta (radians)" if key == "eta" else f"{key.replace('_', ' ')} (Reynolds rule)"
+            out.append(tunables.Tunable(key, label, 0.0, hi, lambda key=key: float(self.scene["boids"][key]),
+                                        lambda v, key=key, col=col: self._retune(key, col, v)))
+        return out
+
+    def _retune(self, key, col, value):
+        tunables.retune_scene(self, "boids", key, value)
+        tunables.put_entries(self.be, self.bp, self.dtype, {col: self.scene["boids"][key]})
 
     def observables(self):
         st = self.state

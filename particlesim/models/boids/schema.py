@@ -35,7 +35,7 @@ BOIDS = {
     "hash": (choice("linear", "morton"), "linear"),
     "max_per_cell": (integer(1), 16),
     # Verlet list skin (length units); 0: the 27-cell loop at every step; not set: 0.2 x the
-    # neighbour radius for Reynolds, 0 for Vicsek (see particlesim/neighbour_list.py)
+    # neighbour radius for Reynolds on the CPU, 0 on CUDA and for Vicsek (see particlesim/neighbour_list.py)
     "skin": (nonneg, None),
     # grid cells per (cutoff + skin) along x: thin x cells make each row's run end within
     # reach of the boid (2.5 cutoffs of candidates per row instead of 3)

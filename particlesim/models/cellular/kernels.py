@@ -22,7 +22,12 @@ Model parameters ``mp`` (real array, :data:`CELL_MP_N` entries)::
 
     [d, w_rep, w_att, r_att^2, r_nbr^2, w_plan, dims (2 or 3), target (0 plane, 1 centroid)]
 
-Neighbour data ``data = (pos (3, n), id (n,))`` in the grid's iteration order.
+Neighbour data ``data = (pos (3, n), id (n,))`` in the grid's iteration order, and with the
+nutrient rule ``(pos, id, nutrient (n,))``: then ``cell_nut_init`` / ``cell_nut_term`` are
+bound instead and ``k_cell_pass_nut`` also sums each cell's exchange with its neighbours
+(``k_cell_feed`` applies it with the source and consumption; ``k_cell_want_nut`` gates division
+on the threshold, ``k_cell_split_nut`` halves the parent's nutrient with its daughter). A
+scene without the rule compiles none of these and stores no nutrient.
 """
 from ...backend.registry import device, kernel
 
@@ -180,12 +185,12 @@ def cell_term(a, k, j, rx, ry, rz, r2, data, mp):
             q[11], q[12], q[13], q[14])
 
 
-@kernel
-def k_cell_pass(i, gp, gi, grid, order, data, mp, vel, nbr, outv):
-    """The step's neighbour pass, for entry i (owner o): ``vel[:, o]`` = the rules' velocity,
-    ``nbr[o]`` = neighbours within r_nbr, ``outv[:, o]`` = x_o minus their centroid (0 if none).
-    In 2-D (``mp[CELL_MP_DIMS] = 2``) the velocity has no z part."""
-    b = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+@device
+def cell_store(o, b, mp, vel, nbr, outv):
+    """Write cell o's results from its pass accumulator ``b`` (:func:`cell_init`'s first 22
+    entries): ``vel[:, o]`` = the rules' velocity, ``nbr[o]`` = neighbours within r_nbr,
+    ``outv[:, o]`` = x_o minus their centroid (0 if none). In 2-D (``mp[CELL_MP_DIMS] = 2``)
+    the velocity has no z part."""
     cnt = b[6]
     tx = b[8]
     ty = b[9]
@@ -196,7 +201,6 @@ def k_cell_pass(i, gp, gi, grid, order, data, mp, vel, nbr, outv):
         ty = b[4] * inv
         tz = b[5] * inv
     p = cell_plane_pull(b[17], b[8], b[9], b[10], b[13], b[14], b[15], b[18], b[19], b[20], tx, ty, tz, mp)
-    o = grid_owner(order, i)  # noqa: F821
     vel[0, o] = b[0] + p[0]
     vel[1, o] = b[1] + p[1]
     vz = b[2] + p[2]
@@ -216,6 +220,107 @@ def k_cell_pass(i, gp, gi, grid, order, data, mp, vel, nbr, outv):
 
 
 @kernel
+def k_cell_pass(i, gp, gi, grid, order, data, mp, vel, nbr, outv):
+    """The step's neighbour pass, for entry i (owner o): :func:`cell_store`."""
+    b = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+    cell_store(grid_owner(order, i), b, mp, vel, nbr, outv)  # noqa: F821
+
+
+# -- the nutrient rule (Lomas; compiled only into scenes that enable it) ---------------------------
+#
+# A second pair term, bound instead of cell_term when [nutrient] enabled = true: the same rules
+# plus a 23rd accumulator entry, sum over neighbours j within r_nbr of (c_j - c_k), with
+# ``data = (pos, id, nutrient)``. The pair (k, j) contributes c_j - c_k to k and c_k - c_j to j
+# (the same magnitude: the neighbour relation and the rounded difference are symmetric), so the
+# exchange D dt (c_j - c_k) conserves the total up to rounding.
+
+@device
+def cell_nut_init(k, data, mp):
+    """:func:`cell_init` and the nutrient exchange sum (23 entries)."""
+    z = real(0.0)  # noqa: F821
+    far = real(CELL_FAR)  # noqa: F821
+    return (z, z, z, z, z, z, 0, far, z, z, z, -1, far, z, z, z, -1, far, z, z, z, -1, z)
+
+
+@device
+def cell_nut_term(a, k, j, rx, ry, rz, r2, data, mp):
+    """:func:`cell_term` and ``a[22] += c_j - c_k`` for a neighbour within r_nbr."""
+    q = cell_term(a, k, j, rx, ry, rz, r2, data, mp)
+    f = a[22]
+    if r2 < mp[CELL_MP_NBR2]:
+        nut = data[2]
+        f += nut[j] - nut[k]
+    return (q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8], q[9], q[10], q[11], q[12], q[13], q[14], q[15],
+            q[16], q[17], q[18], q[19], q[20], q[21], f)
+
+
+@kernel
+def k_cell_pass_nut(i, gp, gi, grid, order, data, mp, vel, nbr, outv, lap):
+    """:func:`k_cell_pass` and ``lap[o]`` = sum over o's neighbours within r_nbr of c_j - c_o
+    (the graph Laplacian of the nutrient, amount)."""
+    b = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+    o = grid_owner(order, i)  # noqa: F821
+    cell_store(o, b, mp, vel, nbr, outv)
+    lap[o] = b[22]
+
+
+# nutrient parameters mn (real)
+CELL_NP_DT = 0         # the step
+CELL_NP_DIFF = 1       # D, exchange rate with each neighbour (1/time)
+CELL_NP_RATE = 2       # source rate (amount/time)
+CELL_NP_LIGHT = 3      # 1: the light source (direction in the next 3), 0: constant
+CELL_NP_LX = 4
+CELL_NP_LY = 5
+CELL_NP_LZ = 6
+CELL_NP_CONS = 7       # first-order consumption (1/time)
+CELL_NP_THR = 8        # division threshold (amount)
+CELL_NP_HALFD = 9      # d / 2: the outward offset of full exposure to the light
+CELL_NP_N = 10
+
+
+@device
+def cell_nut_source(i, mn, outv):
+    """Nutrient made by cell i per unit time: ``rate`` (constant), or for the light source
+    ``rate clamp(u . l / (d / 2), 0, 1)`` with ``u`` the cell's offset from its neighbours'
+    centroid (its open side: a rim cell's points off the rim, a bump's off its convex face,
+    about d / 2 long at a rim) and ``l`` the unit light direction."""
+    s = mn[CELL_NP_RATE]
+    if mn[CELL_NP_LIGHT] > real(0.5):  # noqa: F821
+        e = outv[0, i] * mn[CELL_NP_LX] + outv[1, i] * mn[CELL_NP_LY] + outv[2, i] * mn[CELL_NP_LZ]
+        e = e / mn[CELL_NP_HALFD]
+        e = min(max(e, real(0.0)), real(1.0))  # noqa: F821
+        s = s * e
+    return s
+
+
+@kernel
+def k_cell_feed(i, mn, nut, lap, outv):
+    """Explicit nutrient step of cell i: ``c += dt (D lap + source - consumption c)``."""
+    c = nut[i]
+    nut[i] = c + mn[CELL_NP_DT] * (mn[CELL_NP_DIFF] * lap[i] + cell_nut_source(i, mn, outv) - mn[CELL_NP_CONS] * c)
+
+
+@kernel
+def k_cell_want_nut(i, seed, step, mpd, ipd, ids, nbr, born, nut, mn, want):
+    """:func:`k_cell_want`, and only with at least the threshold nutrient (``nut[i] >= thr``)."""
+    w = 0
+    if nut[i] >= mn[CELL_NP_THR]:
+        w = cell_ready(i, seed, step, mpd, ipd, ids, nbr, born)
+    want[i] = w
+
+
+@kernel
+def k_cell_split_nut(i, n, births, want, off, nut):
+    """Each of the first ``births`` dividing cells i gives half its nutrient to its daughter (slot
+    ``n + off[i]``, as :func:`k_cell_divide` placed it); halving is exact, so the two halves sum
+    to the parent's amount."""
+    if want[i] != 0 and off[i] < births:
+        h = real(0.5) * nut[i]  # noqa: F821
+        nut[n + off[i]] = h
+        nut[i] = nut[i] - h
+
+
+@kernel
 def k_cell_move(i, pos, vel, ip, bc):
     """Overdamped step: ``x += v dt`` (``ip[0] = dt``), then the box's boundaries (walls clamp
     the centre, periodic axes wrap; ``ip``/``bc`` as in kernels/integrate.py)."""
@@ -228,17 +333,22 @@ def k_cell_move(i, pos, vel, ip, bc):
 
 # -- division ------------------------------------------------------------------------------------
 
-@kernel
-def k_cell_want(i, seed, step, mpd, ipd, ids, nbr, born, want):
-    """want[i] = 1 when cell i divides this step (before the maximum count): a boundary cell
+@device
+def cell_ready(i, seed, step, mpd, ipd, ids, nbr, born):
+    """1 when cell i divides this step (before the maximum count): a boundary cell
     (``nmin <= nbr[i] <= nmax``), ready (``step - born[i] >= cool-down steps``), and its draw
-    from the counter-based generator (its id, the step) below the per-step probability."""
-    w = 0
+    from the counter-based generator (its id, the step) below the per-step probability; else 0."""
     c = nbr[i]
     if c >= ipd[CELL_DI_NMIN] and c <= ipd[CELL_DI_NMAX] and step - born[i] >= ipd[CELL_DI_COOL]:
         if rand_uniform(seed, ids[i], CELL_PR_DIVIDE, step, 0) < mpd[CELL_DP_PROB]:  # noqa: F821
-            w = 1
-    want[i] = w
+            return 1
+    return 0
+
+
+@kernel
+def k_cell_want(i, seed, step, mpd, ipd, ids, nbr, born, want):
+    """want[i] = :func:`cell_ready` (1: cell i divides this step, before the maximum count)."""
+    want[i] = cell_ready(i, seed, step, mpd, ipd, ids, nbr, born)
 
 
 @kernel

@@ -22,6 +22,14 @@ MPI each rank holds its owned cells in id order too; the ranks exchange this ste
 parents' ids (``ctx.allreduce`` of per-rank counts, then of the ids placed at each rank's
 exclusive offset), and each parent's place is its rank in the merged, sorted list. The
 maximum count keeps the first places, so serial and MPI runs keep the same parents.
+
+The nutrient rule (Lomas, ``[nutrient] enabled = true``) adds a per-cell amount ``cell_nut``
+(persistent: migrated, sent with the ghosts, checkpointed) and changes three parts of the
+step: the pass also sums each cell's exchange with its neighbours (``k_cell_pass_nut``, the
+ghosts' nutrient read through the halo like their positions), ``k_cell_feed`` after the move
+applies exchange, source and consumption, and division also asks for the threshold, the
+parent sharing its nutrient with its daughter in halves. Without the rule none of these
+kernels, bindings or arrays is in the run.
 """
 import math
 
@@ -35,7 +43,7 @@ from ...scan import exclusive_offsets
 from ...scene import SceneError
 from ...state import ParticleState, register_attribute
 from . import kernels as K
-from .schema import CELLULAR
+from .schema import CELLULAR, NUTRIENT
 
 register_attribute("cell_gen", 1, np.int32)                    # divisions in the cell's lineage
 register_attribute("cell_born", 1, np.int64)                   # step of the cell's last birth or division
@@ -44,9 +52,17 @@ register_attribute("cell_out", 3, "real", "scratch")           # position minus 
 register_attribute("cell_want", 1, np.int32, "scratch")        # 1: divides this step
 register_attribute("cell_off", 1, np.int64, "scratch")         # prefix sum of cell_want
 register_attribute("cell_cand", 1, np.int64, "scratch")        # the dividing parents' ids, in slot order
+register_attribute("cell_nut", 1, "real")                      # nutrient (amount), with [nutrient] only
+register_attribute("cell_lap", 1, "real", "scratch")           # sum of (neighbour's - own) nutrient
 
 ATTRIBUTES = ("pos", "vel", "id", "cell_gen", "cell_born", "cell_nbr", "cell_out", "cell_want", "cell_off",
               "cell_cand")
+NUTRIENT_ATTRIBUTES = ("cell_nut", "cell_lap")
+#: the nutrient rule's pair terms, bound in its pass instead of the model's
+NUTRIENT_BINDINGS = {"pair_init": "cell_nut_init", "pair_term": "cell_nut_term"}
+#: the largest D dt: a cell's nutrient stays >= 0 while dt (D neighbours + consumption) <= 1, so
+#: with up to 1 / (D dt) = 20 neighbours and no consumption
+MAX_DIFFUSION_DT = 0.05
 
 
 def derived_radii(c):
@@ -107,7 +123,7 @@ class CellularModel(Engine):
     pass's scratch (neighbour count, centroid offset, division flags and offsets).
     """
 
-    sections = {"cellular": CELLULAR}
+    sections = {"cellular": CELLULAR, "nutrient": NUTRIENT}
     model_bindings = {"pair_init": "cell_init", "pair_term": "cell_term"}
     frame_names = ("pos", "vel", "id", "cell_gen")
 
@@ -136,12 +152,29 @@ class CellularModel(Engine):
         if len(out):
             key = "positions" if c["init"] == "explicit" else ("init_radius" if c["init"] == "disc" else "init_count")
             raise SceneError(src, "cellular", key, f"cell {out[0]} at {pos[out[0]].tolist()} lies outside the box")
+        cls._check_nutrient(sc)
         if c["max_cells"] < len(pos):
             raise SceneError(src, "cellular", "max_cells", f"is {c['max_cells']}, below the {len(pos)} first cells")
         ext = box["hi"] - box["lo"]
         if np.any(periodic & (ext < 2 * max(r_att, r_nbr))):
             raise SceneError(src, "box", "hi", "a periodic axis must be at least twice the larger of "
                                                f"attract_radius and neighbour_radius ({max(r_att, r_nbr):g}) long")
+
+    @staticmethod
+    def _check_nutrient(sc):
+        src, nu, dt = sc.source, sc["nutrient"], sc["scene"]["dt"]
+        if not nu["enabled"]:
+            return
+        if nu["diffusion"] * dt > MAX_DIFFUSION_DT:
+            raise SceneError(src, "nutrient", "diffusion",
+                             f"diffusion * dt must be at most {MAX_DIFFUSION_DT:g} (the explicit exchange keeps "
+                             f"nutrient >= 0 for up to {1 / MAX_DIFFUSION_DT:g} neighbours without consumption), got "
+                             f"{nu['diffusion']:g} * {dt:g} = {nu['diffusion'] * dt:g}")
+        if nu["consumption"] * dt > 1.0:
+            raise SceneError(src, "nutrient", "consumption",
+                             f"consumption * dt must be at most 1, got {nu['consumption'] * dt:g}")
+        if nu["source"] == "light" and not np.linalg.norm(nu["light_direction"]) > 0:
+            raise SceneError(src, "nutrient", "light_direction", "must not be zero with source = 'light'")
 
     # -- composition ---------------------------------------------------------------------------
     def setup(self, substeps):
@@ -159,9 +192,15 @@ class CellularModel(Engine):
         pos = initial_cells(c, self.seed)
         n = len(pos)
         cap = max(n, int(c["capacity"] or 0), 1)
-        self.state = ParticleState(self.be, self.dtype, cap, ATTRIBUTES)
+        nu = sc["nutrient"]
+        self.nutrient = bool(nu["enabled"])
+        names = ATTRIBUTES + (NUTRIENT_ATTRIBUTES if self.nutrient else ())
+        self.state = ParticleState(self.be, self.dtype, cap, names)
+        first = {"cell_nut": np.full(n, nu["initial"])} if self.nutrient else {}
         self.state.set(n, pos=pos, vel=np.zeros_like(pos), id=np.arange(n, dtype=np.int64),
-                       cell_gen=np.zeros(n, np.int32), cell_born=np.zeros(n, np.int64))
+                       cell_gen=np.zeros(n, np.int32), cell_born=np.zeros(n, np.int64), **first)
+        if self.nutrient:
+            self.frame_names = CellularModel.frame_names + ("cell_nut",)
         self.next_id = n
         be = self.be
         mp = np.zeros(K.CELL_MP_N)
@@ -185,6 +224,18 @@ class CellularModel(Engine):
         ipd[K.CELL_DI_DIMS] = self.dims
         ipd[K.CELL_DI_OUTWARD] = 1 if c["direction"] == "outward" else 0
         self.ipd = be.asarray(ipd, np.int64)
+        if self.nutrient:
+            mn = np.zeros(K.CELL_NP_N)
+            mn[K.CELL_NP_DT] = self.dt
+            mn[K.CELL_NP_DIFF] = nu["diffusion"]
+            mn[K.CELL_NP_RATE] = nu["source_rate"]
+            if nu["source"] == "light":
+                mn[K.CELL_NP_LIGHT] = 1.0
+                mn[K.CELL_NP_LX:K.CELL_NP_LZ + 1] = nu["light_direction"] / np.linalg.norm(nu["light_direction"])
+            mn[K.CELL_NP_CONS] = nu["consumption"]
+            mn[K.CELL_NP_THR] = nu["threshold"]
+            mn[K.CELL_NP_HALFD] = 0.5 * d
+            self.mn = be.asarray(mn, self.dtype)
         self.ip, self.bc = self._box_parameters(self.dt)
         self._no_g = be.zeros(1, np.int64)
         periodic = [b == "periodic" for b in box["boundary"]]
@@ -195,9 +246,18 @@ class CellularModel(Engine):
     # -- the step ------------------------------------------------------------------------------
     def neighbour_pass(self):
         """The rules' pass over the live cells (owned + ghosts under MPI): ``vel``, ``cell_nbr``,
-        ``cell_out`` of every cell. Afterwards ``state.n`` is the owned count."""
+        ``cell_out`` of every cell, and with the nutrient rule ``cell_lap``. Afterwards
+        ``state.n`` is the owned count."""
         with self.ctx.pair_pass(()) as reuse:
             st = self.state
+            if self.nutrient:
+                ks, gp, table, order, data = self.pair_view(
+                    {"pos": st["pos"], "id": st["id"], "cell_nut": st["cell_nut"]}, NUTRIENT_BINDINGS, reuse=reuse,
+                    timer=self.timer)
+                with self.timer.phase("rules"):
+                    ks.launch("k_cell_pass_nut", st.n, gp, self.grid.gi, table, order, data, self.mp, st["vel"],
+                              st["cell_nbr"], st["cell_out"], st["cell_lap"])
+                return
             ks, gp, table, order, data = self.pair_view({"pos": st["pos"], "id": st["id"]}, reuse=reuse,
                                                         timer=self.timer)
             with self.timer.phase("rules"):
@@ -209,6 +269,9 @@ class CellularModel(Engine):
         st = self.state
         with self.timer.phase("move"):
             self.ks.launch("k_cell_move", st.n, st["pos"], st["vel"], self.ip, self.bc)
+        if self.nutrient and st.n:
+            with self.timer.phase("nutrient"):
+                self.ks.launch("k_cell_feed", st.n, self.mn, st["cell_nut"], st["cell_lap"], st["cell_out"])
         with self.timer.phase("divide"):
             self.last = {"births": self.divide()}
 
@@ -222,7 +285,10 @@ class CellularModel(Engine):
         if allowed <= 0:
             return 0
         step = self.step_count
-        if n:
+        if n and self.nutrient:
+            ks.launch("k_cell_want_nut", n, self.seed, step, self.mpd, self.ipd, st["id"], st["cell_nbr"],
+                      st["cell_born"], st["cell_nut"], self.mn, st["cell_want"])
+        elif n:
             ks.launch("k_cell_want", n, self.seed, step, self.mpd, self.ipd, st["id"], st["cell_nbr"],
                       st["cell_born"], st["cell_want"])
         local = exclusive_offsets(be, ks, st["cell_want"], n, st["cell_off"])
@@ -255,6 +321,8 @@ class CellularModel(Engine):
             ks.launch("k_cell_divide", n, n, self.seed, step, self.next_id, births, use_g, gidx, st["cell_want"],
                       st["cell_off"], self.mpd, self.ipd, st["pos"], st["vel"], st["id"], st["cell_gen"],
                       st["cell_born"], st["cell_out"])
+            if self.nutrient:
+                ks.launch("k_cell_split_nut", n, n, births, st["cell_want"], st["cell_off"], st["cell_nut"])
             st.n = n + births
         self.next_id += min(every, allowed)
         return births
@@ -283,15 +351,33 @@ class CellularModel(Engine):
     def observables(self):
         st = self.state
         gen = st.to_host(("cell_gen",))["cell_gen"]
-        return {"particle_count": float(st.n), "kinetic_energy": self.kinetic_energy(),
-                "births": float(self.last["births"]),
-                "max_generation": float(gen.max()) if len(gen) else 0.0}
+        out = {"particle_count": float(st.n), "kinetic_energy": self.kinetic_energy(),
+               "births": float(self.last["births"]),
+               "max_generation": float(gen.max()) if len(gen) else 0.0}
+        if self.nutrient:
+            out["total_nutrient"] = self.total_nutrient()
+        return out
+
+    def total_nutrient(self):
+        """The nutrient of this process's cells, summed in float64 (0 without the rule)."""
+        if not self.nutrient:
+            return 0.0
+        return float(np.sum(self.state.to_host(("cell_nut",))["cell_nut"], dtype=np.float64))
 
     def frame_extra(self, h):
-        """``generation``, and for the renderer ``color`` (by generation, blue to red over this
-        frame's range) and ``size`` (radius d/2)."""
-        from ...render.files import ramp
+        """``generation``, and for the renderer ``color`` and ``size`` (radius d/2). The colour is
+        by generation (blue to red over this frame's range), or with the nutrient rule by
+        nutrient (the ramp over the 1st to 99th percentile of this frame's amounts, written as
+        ``nutrient`` too)."""
+        from ...render.files import color_range, ramp
         gen = h["cell_gen"].astype(np.float64)
+        out = {"generation": h["cell_gen"], "size": np.full(len(gen), 0.5 * self.distance)}
+        if self.nutrient:
+            nut = h["cell_nut"].astype(np.float64)
+            lo, hi = color_range(nut)
+            out["nutrient"] = h["cell_nut"]
+            out["color"] = ramp((nut - lo) / (hi - lo))
+            return out
         top = gen.max() if len(gen) else 0.0
-        return {"generation": h["cell_gen"], "color": ramp(gen / top if top > 0 else gen),
-                "size": np.full(len(gen), 0.5 * self.distance)}
+        out["color"] = ramp(gen / top if top > 0 else gen)
+        return out

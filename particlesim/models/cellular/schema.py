@@ -1,9 +1,11 @@
-"""The ``[cellular]`` section (``[scene] model = "cellular"``): rules, division and the start.
+"""The ``[cellular]`` section (``[scene] model = "cellular"``): rules, division and the start;
+the ``[nutrient]`` section: the optional nutrient rule (Lomas).
 
 Lengths are in the scene's units, times in its time unit; weights are speeds (length/time):
-a cell at distance 0 from a neighbour is pushed away at ``repel_weight``.
+a cell at distance 0 from a neighbour is pushed away at ``repel_weight``. Nutrient is in
+its own unit (a cell's amount); rates are per unit time.
 """
-from ...scene import choice, integer, nonneg, positive, vec3, vec3_list
+from ...scene import boolean, choice, integer, nonneg, positive, vec3, vec3_list
 
 
 def dims(v):
@@ -51,4 +53,27 @@ CELLULAR = {
     "normal_jitter": (nonneg, 0.0),
     # initial capacity (cells); the state doubles when births need more
     "capacity": (integer(1), None),
+}
+
+
+NUTRIENT = {
+    # the rule at all: off, no nutrient is stored, passed or compiled into the step
+    "enabled": (boolean, False),
+    # each first cell's nutrient
+    "initial": (nonneg, 0.0),
+    # what each cell makes per unit time: "constant" (source_rate), or "light" (source_rate times
+    # the component along light_direction of the cell's offset from its neighbours' centroid, its
+    # open side, over distance / 2, clamped to 0 .. 1: nothing facing away or on the centroid)
+    "source": (choice("constant", "light"), "constant"),
+    # amount per unit time: every cell's (constant), or a fully lit cell's (light)
+    "source_rate": (nonneg, 0.1),
+    # toward the light: any length, normalised
+    "light_direction": (vec3, [0.0, 0.0, 1.0]),
+    # rate D (1/time) of the exchange with each neighbour within neighbour_radius: a cell gains
+    # D (c_j - c_k) dt from neighbour j, which loses the same amount; D dt at most 0.05
+    "diffusion": (nonneg, 0.0),
+    # rate (1/time) of first-order consumption: c -= consumption c dt
+    "consumption": (nonneg, 0.0),
+    # a cell divides only with at least this much nutrient; parent and daughter take half each
+    "threshold": (nonneg, 1.0),
 }

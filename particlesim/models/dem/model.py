@@ -18,8 +18,10 @@ from ...model_registry import register_model
 from ...neighbour_list import scene_list
 from ...scene import SceneError, choice, integer, nonneg, positive, restitution
 from ...state import ParticleState
+from ... import tunables
 from ..particles import (SECTION as PARTICLES, check_particles, check_periodic_reach, check_radius_fits,
                          initial_particles)
+from .collider import COLLIDER, Collider, check_collider, has_collider
 from .insertion import POUR, Pour, check_pours, warn_overlaps
 
 _INTEGRATOR_KERNELS = {"euler": "k_euler", "symplectic-euler": "k_symplectic_euler",
@@ -34,9 +36,17 @@ COLLISIONS = {
     "grid": (choice("sort", "atomic"), "sort"),
     "hash": (choice("linear", "morton"), "linear"),
     "max_per_cell": (integer(1), 8),
-    # Verlet list skin (length units); 0: the 27-cell loop at every force pass
-    "skin": (nonneg, 0.0),
+    # Verlet list skin (length units, or "auto": 0.125 x the contact distance on the CPU; none on
+    # CUDA, with [[pour]] or a fast start); 0: the 27-cell loop at every force pass
+    "skin": (lambda v: v if v == "auto" else nonneg(v), "auto"),
 }
+
+#: ``skin = "auto"``: the skin as a fraction of the contact distance. The cube's measured
+#: optimum (docs/performance.md: 0.004 at contact distance 0.03125, about 0.13)
+AUTO_SKIN_FRACTION = 0.125
+#: ``skin = "auto"`` takes no list when the fastest sphere of the start moves more than this
+#: fraction of the skin per step: the list would be rebuilt every step or two (an explosion)
+AUTO_SKIN_MAX_MOVE = 0.25
 
 
 @register_model("dem")
@@ -48,11 +58,13 @@ class DEMModel(Engine):
     the velocity-dependent contact terms); ``substeps = 'auto'`` resolves the contact time.
     """
 
-    sections = {"particles": PARTICLES, "collisions": COLLISIONS}
+    sections = {"particles": PARTICLES, "collisions": COLLISIONS, "collider": COLLIDER}
     array_sections = {"pour": POUR}
     conserves_energy = True
     #: True: the contact model reads per-particle radius and mass (set by polydisperse models)
     polydisperse = False
+    #: the ``[collider]`` sphere (:class:`~particlesim.models.dem.collider.Collider`), or None
+    collider = None
 
     @classmethod
     def check_scene(cls, sc):
@@ -66,6 +78,7 @@ class DEMModel(Engine):
                 raise SceneError(sc.source, "collisions", "stiffness", "is required")
             if c["restitution"] is not None and c["damping"] is not None:
                 raise SceneError(sc.source, "collisions", "restitution", "give restitution or damping, not both")
+        check_collider(sc)
         check_radius_fits(sc)
         check_pours(sc, sc["particles"]["radius"])
         if sc.has_collisions:
@@ -103,7 +116,7 @@ class DEMModel(Engine):
             warn_overlaps(scene.source, pos, float(p["radius"]), box, f"init = {p['init']!r}")
         attrs = ["pos", "vel", "force", "radius", "inv_mass", "id"]
         # velocity-dependent contact forces under Verlet need the predicted velocity
-        self.predict_velocity = self.collisions and self.integrator == "velocity-verlet"
+        self.predict_velocity = (self.collisions or has_collider(scene)) and self.integrator == "velocity-verlet"
         if self.predict_velocity:
             attrs.append("vel_pred")
         self.state = ParticleState(self.be, self.dtype, n, attrs)
@@ -120,21 +133,21 @@ class DEMModel(Engine):
             self.conserves_energy = False
         self.ip, self.bc = self._box_parameters(self.dt, s["gravity"], math.exp(-s["global_damping"] * self.dt))
 
+        # the collider sphere: a kernel after the pair force, only in scenes that have one
+        self.collider = Collider(self.be, self.dtype, scene, self.collisions) if has_collider(scene) else None
+        if self.collider is not None:
+            self.collider.warn_overlaps(scene.source, pos, radius)
+            if np.any(self.collider.steady):
+                self.conserves_energy = False  # a moving collider does work on the spheres
         self.grid = None
         if self.collisions:
-            m_eff = contact.effective_mass(self._mass, self._mass)
-            k = c["stiffness"]
-            if c["restitution"] is not None:
-                eta, zeta = 0.0, contact.zeta_from_restitution(c["restitution"])
-                eta_eff = 2 * zeta * math.sqrt(m_eff * k)
-            else:
-                eta = c["damping"] if c["damping"] is not None else 0.0
-                zeta, eta_eff = 0.0, eta
-            self.contact_time = contact.contact_time(k, m_eff, eta_eff)
-            self.mp = self.be.asarray([k, eta, zeta, c["shear"], c["attraction"], 2 * self._radius, m_eff,
-                                       eta + 2 * zeta * math.sqrt(m_eff * k)], self.dtype)
+            self._set_contact_parameters()
             periodic = [b == "periodic" for b in box["boundary"]]
-            skin = float(c["skin"])
+            if c["skin"] == "auto":
+                skin = self.auto_skin(vel)
+            else:
+                skin = float(c["skin"])
+                self.skin_choice = f"{skin:g} ([collisions] skin)" if skin > 0 else "none ([collisions] skin = 0)"
             # the grid's cells take the list's reach; the list pass tests the contact cutoff
             # the contact force is antisymmetric: on the CPU the list keeps each pair once
             self.nlist = scene_list(self.be, self.precision, scene.source, "collisions", 2 * self._radius, skin,
@@ -143,11 +156,44 @@ class DEMModel(Engine):
                                     periodic, c["grid"], c["hash"], self.dtype, n, c["max_per_cell"])
             self._choose_substeps()
             if self.integrator == "velocity-verlet":
-                self.compute_forces()
+                self._forces()
+        elif self.collider is not None:
+            self.contact_time = self._collider_contact_time()
+            self._choose_substeps()
+            if self.integrator == "velocity-verlet":
+                self._forces()
         else:
             self.contact_time = math.inf
             self.substeps = 1 if self._substeps_request == "auto" else int(self._substeps_request)
             self._set_inner_dt()
+
+    def auto_skin(self, vel):
+        """``[collisions] skin = "auto"``: the Verlet list's skin for this scene, or 0 (no list).
+
+        ``AUTO_SKIN_FRACTION`` of the contact distance, where the list pays: on the CPU (where
+        the list is half, each contact once); not on CUDA (its rebuild test is read back by the
+        host every step: the 27-cell pass keeps the step free of round trips); not with
+        ``[[pour]]`` births (each birth rebuilds the list); not when the start's fastest sphere
+        moves more than ``AUTO_SKIN_MAX_MOVE`` of the skin per step (rebuilt every step or two).
+        ``vel``: the start's velocities ((n, 3), host). The choice, in words, is
+        ``self.skin_choice`` (the run summary prints it)."""
+        skin = AUTO_SKIN_FRACTION * 2 * self._radius
+        v = np.asarray(vel, np.float64).reshape(-1, 3)
+        vmax = float(np.sqrt(np.max(np.sum(v * v, axis=1)))) if len(v) else 0.0
+        sub = self._substeps_request if isinstance(self._substeps_request, int) else 1
+        move = vmax * self.dt / max(int(sub), 1)
+        if self.be.name != "cpu":
+            self.skin_choice = "auto: none (CUDA: the 27-cell pass, no host round trip per step)"
+            return 0.0
+        if self.scene["pour"]:
+            self.skin_choice = "auto: none ([[pour]] births rebuild a list at every birth)"
+            return 0.0
+        if move > AUTO_SKIN_MAX_MOVE * skin:
+            self.skin_choice = (f"auto: none (the fastest sphere moves {move:.3g} a step, more than "
+                                f"{AUTO_SKIN_MAX_MOVE:g} x the skin {skin:.3g})")
+            return 0.0
+        self.skin_choice = f"auto: {skin:.4g} ({AUTO_SKIN_FRACTION:g} x the contact distance)"
+        return skin
 
     # -- time-step control ---------------------------------------------------------------------
     def _set_inner_dt(self):
@@ -286,20 +332,81 @@ class DEMModel(Engine):
     def _step_once(self):
         if self.pour is not None and self._poured_at != self.step_count:
             self._pour()
+        if self.collider is not None:
+            self.collider.settle(self.step_count)
         if self.integrator == "velocity-verlet":
             if self.predict_velocity:
                 st = self.state
                 with self.timer.phase("integrate"):
                     self.ks.launch("k_verlet_drift_predict", st.n, st["pos"], st["vel"], st["force"],
                                    st["inv_mass"], st["radius"], self.ip, self.bc, st["vel_pred"])
-                self.compute_forces("vel_pred")
+                self._advance_collider()
+                self._forces("vel_pred")
             else:
                 self._integrate("k_verlet_drift")
-                self.compute_forces()
+                self._advance_collider()
+                self._forces()
             self._integrate("k_verlet_kick")
         else:
-            self.compute_forces()
+            self._forces()
             self._integrate(_INTEGRATOR_KERNELS[self.integrator])
+            self._advance_collider()
+
+    def _set_contact_parameters(self):
+        """``mp`` and the contact time from ``[collisions]`` (and the collider's contact time):
+        at the start, and again after a tunable changes them (in place: same device array)."""
+        c = self.scene["collisions"]
+        m_eff = contact.effective_mass(self._mass, self._mass)
+        k = c["stiffness"]
+        if c["restitution"] is not None:
+            eta, zeta = 0.0, contact.zeta_from_restitution(c["restitution"])
+            eta_eff = 2 * zeta * math.sqrt(m_eff * k)
+        else:
+            eta = c["damping"] if c["damping"] is not None else 0.0
+            zeta, eta_eff = 0.0, eta
+        self.contact_time = min(contact.contact_time(k, m_eff, eta_eff), self._collider_contact_time())
+        mp = [k, eta, zeta, c["shear"], c["attraction"], 2 * self._radius, m_eff,
+              eta + 2 * zeta * math.sqrt(m_eff * k)]
+        if getattr(self, "mp", None) is None:
+            self.mp = self.be.asarray(mp, self.dtype)
+        else:
+            tunables.put_entries(self.be, self.mp, self.dtype, dict(enumerate(mp)))
+
+    # -- the collider sphere (collider.py) -----------------------------------------------------
+    def _forces(self, vel="vel"):
+        """The step's force: the pair pass (with ``[collisions]``), then the collider's contact
+        on the owned spheres (with ``[collider]``), both seeing the velocities ``vel``."""
+        self.compute_forces(vel)
+        if self.collider is not None:
+            st = self.state
+            with self.timer.phase("collide"):
+                self.ks.launch("k_collider_force", st.n, st["pos"], st[vel], st["radius"], st["inv_mass"],
+                               self.collider.cp, self.ip, self.bc, st["force"])
+
+    def _advance_collider(self):
+        """The collider moves with the spheres: by its velocity times the (sub)step."""
+        if self.collider is not None:
+            self.collider.advance(self.dt / self.substeps)
+
+    def _collider_contact_time(self):
+        return self.collider.contact_time(self._mass) if self.collider is not None else math.inf
+
+    def move_collider(self, center):
+        """Move the collider to ``center`` (3 numbers) during the next step: the contacts of that
+        step see the velocity ``(center - current centre) / dt``, the steps after it the scene's
+        steady ``[collider] velocity``. Every MPI rank must make the same call."""
+        if self.collider is None:
+            raise ValueError(f"{self.scene.source}: the scene has no [collider] section to move")
+        self.collider.move_to(center, self.step_count, self.dt)
+        self.conserves_energy = False  # a moved collider does work on the spheres
+
+    def collider_energy(self):
+        """Spring energy of the spheres' contacts with the collider (collective under MPI)."""
+        if self.collider is None:
+            return 0.0
+        h = self.state.to_host(("pos", "radius"))
+        n = self.ctx.n_owned
+        return self.ctx.allreduce(self.collider.energy(h["pos"][:n], h["radius"][:n], self.scene["box"]))
 
     # -- energy --------------------------------------------------------------------------------
     def contact_energy(self):
@@ -322,7 +429,9 @@ class DEMModel(Engine):
             local = float(np.sum(self.be.to_host(out)[:self.ctx.n_owned], dtype=np.float64))
         return self.ctx.allreduce(local)
 
-    interaction_energy = contact_energy
+    def interaction_energy(self):
+        """Contact springs between spheres and with the collider (collective under MPI)."""
+        return self.contact_energy() + self.collider_energy()
 
     # -- checkpoints ---------------------------------------------------------------------------
     def checkpoint_extra(self):
@@ -330,6 +439,8 @@ class DEMModel(Engine):
         if self.pour is not None:
             extra.update(pour_born=self.pour.born.copy(), pour_next_id=np.array([self.pour.next_id], np.int64),
                          pour_at=np.array([self._poured_at], np.int64))
+        if self.collider is not None:
+            extra["collider"] = self.collider.state_array()
         return extra
 
     def restore_extra(self, extra):
@@ -338,6 +449,10 @@ class DEMModel(Engine):
             self.pour.born = np.asarray(extra["pour_born"], np.int64).copy()
             self.pour.next_id = int(np.asarray(extra["pour_next_id"])[0])
             self._poured_at = int(np.asarray(extra["pour_at"])[0])
+        if self.collider is not None and "collider" in extra:
+            self.collider.restore(extra["collider"])
+            if np.any(self.collider.velocity):
+                self.conserves_energy = False
 
     def max_overlap(self):
         """The largest overlap D - d of any contact (length units; 0 without contacts), of the
@@ -370,4 +485,78 @@ class DEMModel(Engine):
                        max_overlap=self.max_overlap() / (2 * self._radius))
         else:
             obs["total_energy"] = ke + pe
+        if self.collider is not None:
+            obs["collider_energy"] = cl = self.collider_energy()
+            obs["total_energy"] += cl
         return obs
+
+    # -- live-tunable parameters (particlesim/tunables.py) --------------------------------------
+    def tunable_parameters(self):
+        """Contact stiffness, restitution or damping, shear, attraction (with ``[collisions]``),
+        the collider's radius (with ``[collider]``), gravity (its magnitude, along the scene's
+        direction or -z) and the global damping rate. Ranges: 1/100 to 100 times the scene's
+        value for the stiffness, up to twice the critical damping for the dashpots."""
+        sc, out = tunables.origin(self), []
+        if self.collisions:
+            c = sc["collisions"]
+            k = float(c["stiffness"])
+            crit = 2 * math.sqrt(contact.effective_mass(self._mass, self._mass) * k)  # critical pair damping
+            out.append(self._tunable("collisions", "stiffness", "normal stiffness k_n (force/length)", k / 100, k * 100))
+            if c["restitution"] is not None:
+                out.append(self._tunable("collisions", "restitution", "restitution e of a sphere pair", 0.01, 1.0))
+            else:
+                d = float(c["damping"] or 0.0)
+                out.append(self._tunable("collisions", "damping", "normal dashpot eta (force/velocity)",
+                                         0.0, max(10 * d, 2 * crit)))
+            out.append(self._tunable("collisions", "shear", "tangential dashpot k_t (force/velocity)",
+                                     0.0, max(10 * float(c["shear"]), 2 * crit)))
+            out.append(self._tunable("collisions", "attraction", "attraction k_att (force/length)",
+                                     0.0, max(10 * float(c["attraction"]), k)))
+        if self.collider is not None:
+            r = float(sc["collider"]["radius"])
+            out.append(self._tunable("collider", "radius", "collider radius (length)", r / 10, r * 10,
+                                     name="collider_radius"))
+        g = np.asarray(sc["scene"]["gravity"], np.float64)
+        gmag = float(np.linalg.norm(g))
+        box = sc["box"]
+        # with no gravity in the scene: up to the pull that drops a sphere across the box in 10 steps
+        top = 10 * gmag if gmag > 0 else 2 * float(np.max(box["hi"] - box["lo"])) / (10 * self.dt) ** 2
+        out.append(tunables.Tunable("gravity", "gravity magnitude (length/time^2)", 0.0, top,
+                                    lambda: float(np.linalg.norm(self.scene["scene"]["gravity"])), self._set_gravity))
+        gd = float(sc["scene"]["global_damping"])
+        out.append(self._tunable("scene", "global_damping", "global drag rate gamma (1/time)", 0.0,
+                                 max(10 * gd, 1.0 / self.dt)))
+        return out
+
+    def _tunable(self, section, key, label, lo, hi, name=None):
+        return tunables.Tunable(name or key, label, lo, hi, lambda: float(self.scene[section][key]),
+                                lambda v: self._retune(section, key, v))
+
+    def _retune(self, section, key, value):
+        """``[section] key = value`` from the next step on: the scene, then what derives from it."""
+        tunables.retune_scene(self, section, key, value)
+        s = self.scene["scene"]
+        if section == "scene":
+            tunables.put_entries(self.be, self.ip, self.dtype, {4: math.exp(-s["global_damping"] * self.dt)})
+            return
+        if self.collider is not None:
+            self.collider.retune(self.scene)
+        if self.collisions:
+            self._set_contact_parameters()
+        else:
+            self.contact_time = self._collider_contact_time()
+        # the substeps follow the contact time (auto), or the time-step check warns
+        if self._substeps_request == "auto":
+            self._choose_substeps()
+        else:
+            self.check_time_step()
+
+    def _set_gravity(self, magnitude):
+        if getattr(self, "_g_dir", None) is None:
+            # the scene's direction, kept through a magnitude of 0
+            g = np.asarray(self.scene["scene"]["gravity"], np.float64)
+            norm = np.linalg.norm(g)
+            self._g_dir = g / norm if norm > 0 else np.array([0.0, 0.0, -1.0])
+        g = self._g_dir * magnitude
+        tunables.retune_scene(self, "scene", "gravity", g)
+        tunables.put_entries(self.be, self.ip, self.dtype, dict(zip((1, 2, 3), self.scene["scene"]["gravity"])))

@@ -30,10 +30,10 @@ import math
 
 import numpy as np
 
-from ... import rng
+from ... import rng, tunables
 from ...engine import Engine, SimulationError
 from ...model_registry import register_model
-from ...scan import exclusive_offsets
+from ...scan import prefix_sum
 from ...scene import SceneError
 from ...state import ParticleState, register_attribute
 from . import emitters as E
@@ -341,6 +341,7 @@ class ReevesSimulation(Engine):
                     default=1)
         self.child_bits = max(1, bound.bit_length())
         self._err = be.zeros(1, np.int32)
+        self._div_out = be.zeros(2, np.int64)   # (children this step, id overflow): one copy to the host
         self.gp, self.gi = be.asarray(gp, dt), be.asarray(gi, np.int64)
         self.dv, self.dvi = be.asarray(dv, dt), be.asarray(dvi, np.int64)
 
@@ -474,8 +475,13 @@ class ReevesSimulation(Engine):
         self.rates = rates
         if self._ep_host is None or not np.array_equal(ep, self._ep_host) or not np.array_equal(ei, self._ei_host):
             self._ep_host, self._ei_host = ep, ei
-            self.ep = self.be.asarray(ep, self.dtype)
-            self.ei = self.be.asarray(ei, np.int64)
+            if getattr(self, "ep", None) is not None and self.ep.shape == ep.shape:
+                # keyframes change the rows every step: copy into the device arrays, no allocation
+                self.be.copy_into(self.ep, np.ascontiguousarray(ep, self.dtype))
+                self.be.copy_into(self.ei, np.ascontiguousarray(ei, np.int64))
+            else:
+                self.ep = self.be.asarray(ep, self.dtype)
+                self.ei = self.be.asarray(ei, np.int64)
 
     def _alloc_scratch(self, cap):
         """Per-particle scratch (flags, child counts, offsets) of ``cap`` entries, keeping contents."""
@@ -490,6 +496,7 @@ class ReevesSimulation(Engine):
         for k, a in new.items():
             setattr(self, k, a)
         self._scratch_cap = cap
+        prefix_sum(be, self.ks).reserve(cap)   # the division scan's levels: no allocation in a step
 
     def _ensure_capacity(self, need):
         st = self.state
@@ -577,8 +584,12 @@ class ReevesSimulation(Engine):
         divided = st["divided"] if self._once else self._dummy_int
         ks.launch("k_reeves_child_count", n, self.seed, self.div, st["id"], self.dv, self.cnt, self.child_bits,
                   1 if self._once else 0, divided, self._err)
-        c = exclusive_offsets(be, ks, self.cnt, n, self.off)  # each parent's first child slot
-        if int(be.to_host(self._err)[0]):
+        total = prefix_sum(be, ks).offsets(self.cnt, n, self.off)  # each parent's first child slot
+        # the children's count and the id-overflow flag come back in one device-to-host copy
+        ks.launch("k_copy_int", 1, total, 0, self._div_out, 0)
+        ks.launch("k_copy_int", 1, self._err, 0, self._div_out, 1)
+        c, err = (int(x) for x in be.to_host(self._div_out))
+        if err:
             raise SimulationError(f"step {self.step_count}: a division child's id does not fit in 63 bits "
                                   f"(too many generations of division at {self.child_bits} bits per child index "
                                   f"above the {E.RV_ID_EMIT_BITS} emission bits)")
@@ -603,6 +614,27 @@ class ReevesSimulation(Engine):
         super().restore_extra(extra)
         if "reeves_next_id" in extra:
             self.next_id = int(np.asarray(extra["reeves_next_id"])[0])
+
+    # -- live-tunable parameters (particlesim/tunables.py) --------------------------------------
+    def tunable_parameters(self):
+        """``<emitter>.rate``: each emitter's mean births per step (per unit area with
+        ``per_area``), from 0 to 10 times its scene value or 100; not for an emitter whose
+        ``rate_mean`` is keyframed (the keyframes set it)."""
+        out = []
+        for g, em in enumerate(self.emitters):
+            if any("rate_mean" in kf for kf in (em["keyframes"] or [])):
+                continue
+            unit = "per unit area per step" if em["per_area"] else "per step"
+            out.append(tunables.Tunable(f"{em['name']}.rate", f"births {unit} of emitter {em['name']!r} (mean)",
+                                        0.0, max(100.0, 10 * float(self.scene["emitters"][g]["rate_mean"])),
+                                        lambda g=g: float(self.emitters[g]["rate_mean"]),
+                                        lambda v, g=g: self._retune_rate(g, v)))
+        return out
+
+    def _retune_rate(self, g, value):
+        # the run's own copy of the emitter tables: the Scene keeps the file's values
+        self.emitters = [dict(em) for em in self.emitters]
+        self.emitters[g]["rate_mean"] = value
 
     # -- output --------------------------------------------------------------------------------
     def observables(self):

@@ -67,12 +67,14 @@ def test_dt_against_target_says_which_wins():
     assert dt < 1.0
 
 
-def test_compile_time_is_counted_apart():
-    from particlesim.backend import get_backend
-    from particlesim.backend.compiler import COMPILE, KernelSet  # noqa: F401
+def test_compile_time_is_counted_apart(monkeypatch):
+    from particlesim.backend import compiler, get_backend
+    from particlesim.backend.compiler import COMPILE
     import numpy as np
     be = get_backend("cpu")
-    ks = be.kernel_set("float64", {"pair_init": "nblist_init"})  # a set no other test builds
+    # a set no other test builds, and no launcher of this process to share with it
+    monkeypatch.setattr(compiler, "_SHARED", {})
+    ks = be.kernel_set("float64", {"pair_init": "nblist_init"})
     before = COMPILE.kernels
     out = be.zeros(4, np.float64)
     ks.launch("k_tile_max_speed2", 1, be.zeros((3, 4), np.float64), 4, 4, out)

@@ -16,7 +16,7 @@ import json, sys
 import numpy as np
 from particlesim.backend import get_backend
 be = get_backend("cpu")
-ks = be.kernel_set("float64", dict(BINDINGS))
+ks = be.kernel_set(PRECISION, dict(BINDINGS))
 x = np.zeros(1001, np.int64)
 x[:1000] = np.arange(1000)
 ks.launch("k_scan_exclusive", 1, x, 1000)
@@ -27,9 +27,9 @@ print(json.dumps({"hits": sum(lk.stats.cache_hits.values()), "misses": sum(lk.st
 """
 
 
-def _child(tmp_path, bindings):
+def _child(tmp_path, bindings, precision="float64"):
     env = dict(os.environ, PARTICLESIM_CACHE_DIR=str(tmp_path), PYTHONPATH=ROOT)
-    src = _CHILD.replace("BINDINGS", repr(bindings))
+    src = _CHILD.replace("BINDINGS", repr(bindings)).replace("PRECISION", repr(precision))
     r = subprocess.run([sys.executable, "-c", src], env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -43,9 +43,23 @@ def test_second_process_loads_from_cache(tmp_path):
     assert second["hits"] == 1 and second["misses"] == 0
     assert first["total"] == second["total"] == 1000 * 999 // 2
     assert first["file"] == second["file"] and first["file"].startswith(str(tmp_path))
-    # other bindings are another kernel set: another file, compiled afresh
-    other = _child(tmp_path, {"cell_hash": "morton_hash"})
+    # a binding the kernel does not reach changes nothing it runs: the same file, loaded
+    unrelated = _child(tmp_path, {"cell_hash": "morton_hash"})
+    assert unrelated["file"] == first["file"] and unrelated["hits"] == 1 and unrelated["misses"] == 0
+    # another float type is other machine code: another file, compiled afresh
+    other = _child(tmp_path, {}, "float32")
     assert other["file"] != first["file"] and other["misses"] == 1
+
+
+def test_kernel_sets_share_the_launchers_of_the_same_code():
+    """One launcher per (kernel, float type, bindings it reaches) in a process: the sort and
+    scan passes of every scene compile once, a kernel that reaches a binding once per target."""
+    be = get_backend("cpu")
+    a = be.kernel_set("float64", {"cell_hash": "linear_hash"})
+    b = be.kernel_set("float64", {"cell_hash": "morton_hash"})
+    assert a.launcher("k_scan_exclusive") is b.launcher("k_scan_exclusive")
+    assert a.launcher("k_hash") is not b.launcher("k_hash")          # reaches cell_hash
+    assert be.kernel_set("float32", {}).launcher("k_scan_exclusive") is not a.launcher("k_scan_exclusive")
 
 
 def test_digest_follows_the_code_the_kernel_reaches(monkeypatch):

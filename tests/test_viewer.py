@@ -220,11 +220,19 @@ def test_move_mode_drag_moves_the_collider_and_the_particles_respond(browser, se
     b.wait_for("!viewer.colliderBusy()", 30)     # the last position has reached the run
     c1 = np.array(server.json("/info")["collider"]["center"])
     assert np.linalg.norm(c1 - c0) > 0.5 and np.linalg.norm(c1[[0, 2]] - block[[0, 2]]) < 0.2
-    # the sphere now sits in the block; the spheres it overlaps are pushed out of it, fast
-    time.sleep(1.0)
-    after = _frame(server)
-    # the fastest sphere: about 0.01 before (the block spreading on the floor), several times that after
-    assert after["color_range"][1] > 4 * max(before["color_range"][1], 1e-3)
+    # the sphere now sits in the block; the spheres it overlaps are pushed out of it, fast: the
+    # fastest sphere, about 0.01 before (the block spreading on the floor), is several times that
+    # within the first steps after. Watched over steps, not seconds: a loaded machine may take
+    # seconds for a few steps
+    slow = 4 * max(before["color_range"][1], 1e-3)
+    moved_at, fastest, t0 = _frame(server, "none")["step"], 0.0, time.monotonic()
+    while fastest <= slow and time.monotonic() - t0 < 120:
+        after = _frame(server)
+        fastest = max(fastest, after["color_range"][1])
+        if after["step"] > moved_at + 200:
+            break
+        time.sleep(0.05)
+    assert fastest > slow
     b.key("v")
     assert b.evaluate("viewer.mode") == "view"
 

@@ -170,3 +170,21 @@ def test_live_colourings_are_computed_in_the_encoding_pass():
         want = np.rint((expect - expect.min()) / (expect.max() - expect.min()) * 255)
         assert np.abs(f["color"].astype(int) - want).max() <= 1
         np.testing.assert_allclose(f["pos"], pos.T, atol=0.5 / QMAX + 1e-7)
+
+
+def test_a_collider_move_shows_its_destination_before_the_run_steps():
+    """A move is applied by the next step; /info and the reply to the move must already say
+    where it ends, or a drag's last position reads as the one before it on a slow run."""
+    from particlesim.scene import load_scene
+    from particlesim.simulation import make_simulation
+    from particlesim.viewer.live import LiveSession
+    from particlesim.viewer.protocol import Command
+    scene = load_scene("cube_collider", ["particles.count=512"])
+    live = LiveSession(lambda: make_simulation(scene, backend="cpu"), log=lambda line: None)
+    step = live.sim.step_count
+    reply = live._apply(Command("collider", {"center": [0.3, -0.75, -0.2]}))
+    assert live.sim.step_count == step
+    assert reply["ok"] and reply["collider"]["center"] == pytest.approx([0.3, -0.75, -0.2])
+    assert live.info()["collider"]["center"] == pytest.approx([0.3, -0.75, -0.2])
+    live.sim.run(1)
+    assert live._collider()[0] == pytest.approx([0.3, -0.75, -0.2])

@@ -57,6 +57,26 @@ class CompileStats:
 #: the process's compile statistics (CPU backend; CUDA dispatchers compile per launch shape)
 COMPILE = CompileStats()
 
+#: launchers of this process by (target, kernel digest), shared by every kernel set that
+#: reaches the same code
+_SHARED = {}
+
+
+def _launcher_namespace(digest, ns):
+    """A module named by the kernel digest whose dict is a copy of the kernel set's namespace.
+
+    The launcher's globals. Numba's on-disk cache records the module of a function and
+    re-imports it by name when a later process loads the machine code; a name made of the
+    digest is the same in every process that reaches this code, whichever binding set it
+    came from. (The kernel set's own module is named by all its bindings.)"""
+    mod_name = f"_particlesim_launch_{digest[:24]}"
+    mod = sys.modules.get(mod_name)
+    if mod is None:
+        mod = pytypes.ModuleType(mod_name)
+        mod.__dict__.update({k: v for k, v in ns.items() if k != "__name__"})
+        sys.modules[mod_name] = mod
+    return mod.__dict__
+
 
 class KernelSet:
     """All algorithms compiled for one (target, precision, bindings) combination.
@@ -108,18 +128,27 @@ class KernelSet:
         lk = self._launchers.get(name)
         if lk is None:
             tiled = name in registry.TILE_KERNELS
-            body = registry.TILE_KERNELS[name] if tiled else registry.KERNELS[name]
-            args = list(inspect.signature(body).parameters)[4 if tiled else 1:]
             reassoc = name in registry.REASSOCIABLE
             # approximate reciprocals only in float32 builds (registry.approximate)
             approx = name in registry.APPROXIMATE and self.real == numba.float32
-            digest = cache.kernel_digest(name, self.bindings, self.digest + ("/reassoc" if reassoc else "")
-                                         + ("/approx" if approx else ""))
-            if tiled:
-                lk = self.target.make_tile_launcher(name, args, self.ns, registry.TILE_WIDTH[name], digest,
-                                                    reassoc, approx=approx)
-            else:
-                lk = self.target.make_launcher(name, args, self.ns, digest, reassoc, approx=approx)
+            # the digest names the target, the float type and the flags, and follows only the
+            # bindings the kernel reaches: a generic kernel (a sort pass, a gather) is one
+            # launcher for every scene, compiled once per process and cached once on disk
+            digest = cache.kernel_digest(name, self.bindings, f"{self.target.name}/{self.real}"
+                                         + ("/reassoc" if reassoc else "") + ("/approx" if approx else ""))
+            key = (id(self.target), digest)
+            lk = _SHARED.get(key)
+            if lk is None:
+                body = registry.TILE_KERNELS[name] if tiled else registry.KERNELS[name]
+                args = list(inspect.signature(body).parameters)[4 if tiled else 1:]
+                # a CPU launcher's module is what numba's disk cache re-imports by name
+                ns = _launcher_namespace(digest, self.ns) if self.target.name == "cpu" else self.ns
+                if tiled:
+                    lk = self.target.make_tile_launcher(name, args, ns, registry.TILE_WIDTH[name], digest,
+                                                        reassoc, approx=approx)
+                else:
+                    lk = self.target.make_launcher(name, args, ns, digest, reassoc, approx=approx)
+                _SHARED[key] = lk
             self._launchers[name] = lk
         return lk
 

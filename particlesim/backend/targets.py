@@ -124,7 +124,10 @@ class CUDATarget:
                f"        {name}(i{', ' if a else ''}{a})\n")
         loc = {}
         exec(compile(src, f"<particlesim launcher {name}>", "exec"), ns, loc)
-        return self.cuda.jit(loc[f"launch_{name}"])
+        lk = self.cuda.jit(loc[f"launch_{name}"])
+        if self.simulator:
+            lk._particlesim_body = ns[name]   # what :meth:`run` calls element by element
+        return lk
 
     def make_tile_launcher(self, name, args, ns, width, digest=None, reassoc=False, approx=False):
         # the tile is as wide as the block: every thread stages one source column
@@ -150,4 +153,48 @@ class CUDATarget:
 
     def run(self, launcher, n, args):
         blocks = (n + self.threads - 1) // self.threads
+        body = getattr(launcher, "_particlesim_body", None)
+        if body is not None and _SIMULATOR_API is not None:
+            _run_elements(body, n, blocks, self.threads, args)
+            return
         launcher[blocks, self.threads](n, *args)
+
+
+def _simulator_api():
+    try:
+        from numba.cuda.simulator.cudadrv.devicearray import FakeCUDAArray
+        from numba.cuda.simulator.kernel import _push_kernel_context
+        from numba.cuda.simulator.kernelapi import FakeCUDAModule, swapped_cuda_module
+    except ImportError:   # not the simulator, or a numba-cuda that moved these: thread per thread
+        return None
+    return FakeCUDAArray, _push_kernel_context, FakeCUDAModule, swapped_cuda_module
+
+
+_SIMULATOR_API = _simulator_api() if int(os.environ.get("NUMBA_ENABLE_CUDASIM", "0")) else None
+
+
+def _run_elements(body, n, blocks, threads, args):
+    """A per-element launcher on the CUDA simulator, elements one after another.
+
+    The simulator runs every CUDA thread as an OS thread (to honour ``syncthreads``): most of a
+    simulated launch is starting threads. A per-element kernel has no barrier and no shared
+    memory, and running its elements in index order is one of the schedules a GPU may pick, so
+    it runs here in one thread, through the same Python body, device functions and simulated
+    atomics, inside the same simulated kernel context (grid and block shape). Tile kernels,
+    which synchronise, keep the simulator's threads.
+    """
+    FakeCUDAArray, push_context, FakeCUDAModule, swapped = _SIMULATOR_API
+    fake = FakeCUDAModule((blocks, 1, 1), (threads, 1, 1), 0)
+
+    def unwrap(a):   # device arrays, also inside the tuples of grid arrays, as NumPy arrays
+        if isinstance(a, FakeCUDAArray):
+            return a._ary
+        if isinstance(a, tuple):
+            items = [unwrap(x) for x in a]
+            return a._make(items) if hasattr(a, "_make") else tuple(items)
+        return a
+    raw = [unwrap(a) for a in args]
+    fn = body.fn
+    with push_context(fake), swapped(fn, fake):
+        for i in range(n):
+            fn(i, *raw)

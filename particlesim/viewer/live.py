@@ -122,10 +122,15 @@ class LiveSession:
         return t() if callable(t) else {}
 
     def _collider(self):
+        """(centre, radius) of the collider sphere, or None. The centre is where a pending move
+        ends (``destination``): a move is applied by the next step, and the page, /info and a
+        reply to the move itself must already show it, or a drag's last position would read as
+        the one before it until the run steps."""
         c = getattr(self.sim, "collider", None)
         if c is None:
             return None
-        return np.asarray(c.center, np.float64).reshape(3), float(c.radius)
+        center = getattr(c, "destination", c.center)
+        return np.asarray(center, np.float64).reshape(3), float(c.radius)
 
     def _make_info(self):
         box = self.scene["box"]

@@ -28,7 +28,11 @@ run: $(STAMP)
 # The serial suite, then the MPI suite under every rank count the slab decomposition is
 # tested with. Compiled kernels are cached on disk (particlesim/backend/cache.py), so the
 # ranks and the later rank counts load what the earlier runs compiled.
+# Every test process gets one numba thread (NUMBA_NUM_THREADS=1: two workers or up to four ranks
+# on two cores), so its launchers compile as plain loops, 2.2x faster than parfors; the tests
+# that compare thread counts run their 1- and 2-thread cases in a child with 2 threads.
 MPI_RANKS ?= 1 2 3 4
+test: export NUMBA_NUM_THREADS ?= 1
 test: $(STAMP) browser
 	$(PY) -m pytest -q -n 2 --dist loadfile --durations=25 tests
 	for p in $(MPI_RANKS); do echo "== mpirun -n $$p"; OMPI_MCA_mpi_yield_when_idle=1 \

@@ -149,20 +149,20 @@ def test_integrators_fall_under_gravity(integrator):
     assert abs(y - expected) < 1e-9
 
 
-def test_thread_count_does_not_change_the_bits():
-    import numba
-    if numba.config.NUMBA_NUM_THREADS < 2:
-        pytest.skip("needs 2 threads")
-    out = []
-    for threads in (1, 2):
-        numba.set_num_threads(threads)
-        try:
-            sim = Simulation(periodic_gas())
-            sim.step(40)
-            out.append(sim.host_state()["pos"])
-        finally:
-            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-    np.testing.assert_array_equal(out[0], out[1])
+def _gas_after_40_steps():
+    sim = Simulation(periodic_gas())
+    sim.step(40)
+    return {"pos": sim.host_state()["pos"]}
+
+
+def test_thread_count_does_not_change_the_bits(tmp_path):
+    """1 and 2 threads of parallel launchers, and this process's launchers (one-thread loops
+    where NUMBA_NUM_THREADS=1): the same bits."""
+    from devices import in_threads
+    runs = in_threads(tmp_path, "test_dem", "_gas_after_40_steps")
+    here = _gas_after_40_steps()["pos"]
+    np.testing.assert_array_equal(runs[1]["pos"], runs[2]["pos"])
+    np.testing.assert_array_equal(runs[1]["pos"], here)
 
 
 def test_per_particle_radius_and_mass_path_matches_uniform():

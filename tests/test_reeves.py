@@ -278,20 +278,23 @@ def test_cpu_and_cuda_give_identical_particles(backend):
         np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=1e-12, err_msg=k)
 
 
-def test_one_and_two_threads_give_identical_particles():
-    text = EMIT.replace("rate_mean = 30.0", "rate_mean = 300.0") + FIREWORK.replace('"shell"', '"shell2"') \
-        .replace('"spark"', '"spark2"')
-    before = numba.get_num_threads()
-    try:
-        numba.set_num_threads(1)
-        a = _run("cpu", 25, text)
-        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
-        b = _run("cpu", 25, text)
-    finally:
-        numba.set_num_threads(before)
-    assert len(a["id"]) > 1000
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+THREADS_TEXT = EMIT.replace("rate_mean = 30.0", "rate_mean = 300.0") + FIREWORK.replace('"shell"', '"shell2"') \
+    .replace('"spark"', '"spark2"')
+
+
+def _threads_case():
+    return _run("cpu", 25, THREADS_TEXT)
+
+
+def test_one_and_two_threads_give_identical_particles(tmp_path):
+    """1 and 2 threads of parallel launchers, and this process's launchers: the same particles."""
+    from devices import in_threads
+    runs = in_threads(tmp_path, "test_reeves", "_threads_case")
+    here = _threads_case()
+    assert len(here["id"]) > 1000
+    for k in here:
+        np.testing.assert_array_equal(runs[1][k], runs[2][k], err_msg=k)
+        np.testing.assert_array_equal(runs[1][k], here[k], err_msg=k)
 
 
 # -- dynamics --------------------------------------------------------------------------------

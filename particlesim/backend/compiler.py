@@ -134,7 +134,7 @@ class KernelSet:
             # the digest names the target, the float type and the flags, and follows only the
             # bindings the kernel reaches: a generic kernel (a sort pass, a gather) is one
             # launcher for every scene, compiled once per process and cached once on disk
-            digest = cache.kernel_digest(name, self.bindings, f"{self.target.name}/{self.real}"
+            digest = cache.kernel_digest(name, self.bindings, f"{self.target.name}{getattr(self.target, 'variant', '')}/{self.real}"
                                          + ("/reassoc" if reassoc else "") + ("/approx" if approx else ""))
             key = (id(self.target), digest)
             lk = _SHARED.get(key)

@@ -18,6 +18,18 @@ class CPUTarget:
     def primitives(self):
         return {"atomic_add": _cpu_atomic_add, "atomic_max": _cpu_atomic_max, "prange": numba.prange}
 
+    @property
+    def parallel(self):
+        """Launchers are parallel loops unless numba may never run more than one thread
+        (``NUMBA_NUM_THREADS=1``, e.g. one MPI rank per core): a one-thread parfor buys nothing
+        and takes 2.2x longer to compile (the cube scene's 19 launchers, 21 s against 47 s,
+        measured). The machine code differs, so it is another cache entry (:attr:`variant`)."""
+        return numba.config.NUMBA_NUM_THREADS > 1
+
+    @property
+    def variant(self):
+        return "" if self.parallel else "/serial"
+
     def device(self, fn):
         # error_model="numpy": no zero-division checks in the hot loops (the kernels
         # guard their divisions themselves)
@@ -42,7 +54,7 @@ class CPUTarget:
         path = cache.launcher_path(digest, name, src) if digest else None
         loc = {}
         exec(compile(src, path or f"<particlesim launcher {name}>", "exec"), ns, loc)
-        return numba.njit(loc[f"launch_{name}"], parallel=True, error_model="numpy", nogil=True,
+        return numba.njit(loc[f"launch_{name}"], parallel=self.parallel, error_model="numpy", nogil=True,
                           cache=path is not None, fastmath=self._fastmath(reassoc, approx))
 
     #: elements per block and source columns per tile of tile kernels (4 x 1024 float32 columns
@@ -51,20 +63,29 @@ class CPUTarget:
     TILE_J = 1024
 
     def make_tile_launcher(self, name, args, ns, width, digest=None, reassoc=False, approx=False):
+        # each block of TILE_I elements copies a slice of TILE_J source columns into a
+        # contiguous tile of its own (the CPU's shared memory), then every element of the block
+        # sums against it. A view of the source's columns instead (src[:, j0:j0 + m]) is a
+        # non-contiguous array to numba: its rows are strided loads that LLVM does not
+        # vectorise (n-body: 0.2 against 2.0 G interactions/s on one AVX2 core, measured)
         a = "".join(f", {x}" for x in args)
         src = (f"def launch_{name}(_n_, _src_, _nj_{a}):\n"
                f"    for _b_ in prange((_n_ + {self.TILE_I - 1}) // {self.TILE_I}):\n"
                f"        _i0_ = _b_ * {self.TILE_I}\n"
                f"        _i1_ = min(_i0_ + {self.TILE_I}, _n_)\n"
+               f"        _tile_ = _np_.empty(({width}, {self.TILE_J}), _src_.dtype)\n"
                f"        for _j0_ in range(0, _nj_, {self.TILE_J}):\n"
                f"            _m_ = min({self.TILE_J}, _nj_ - _j0_)\n"
-               f"            _tile_ = _src_[:, _j0_:_j0_ + _m_]\n"
+               f"            for _c_ in range({width}):\n"
+               f"                for _t_ in range(_m_):\n"
+               f"                    _tile_[_c_, _t_] = _src_[_c_, _j0_ + _t_]\n"
                f"            for i in range(_i0_, _i1_):\n"
                f"                {name}(i, _tile_, _m_, _j0_{a})\n")
+        ns.setdefault("_np_", np)
         path = cache.launcher_path(digest, name, src) if digest else None
         loc = {}
         exec(compile(src, path or f"<particlesim tile launcher {name}>", "exec"), ns, loc)
-        return numba.njit(loc[f"launch_{name}"], parallel=True, error_model="numpy", nogil=True,
+        return numba.njit(loc[f"launch_{name}"], parallel=self.parallel, error_model="numpy", nogil=True,
                           cache=path is not None, fastmath=self._fastmath(reassoc, approx))
 
     def _fastmath(self, reassoc, approx):

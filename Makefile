@@ -26,12 +26,14 @@ run: $(STAMP)
 	$(VENV)/bin/particlesim run cube --out out/cube.h5 --overwrite --render out/cube.png
 
 # The serial suite, then the MPI suite under every rank count the slab decomposition is
-# tested with. Compiled kernels are cached on disk (particlesim/backend/cache.py), so the
-# ranks and the later rank counts load what the earlier runs compiled.
+# tested with. The serial suite collects tests/mpi too: that is its P = 1 run (a singleton
+# MPI world, as `mpirun -n 1` gives), so the rank counts here start at 2. Compiled kernels are
+# cached on disk (particlesim/backend/cache.py), so the ranks and the later rank counts load
+# what the earlier runs compiled.
 # Every test process gets one numba thread (NUMBA_NUM_THREADS=1: two workers or up to four ranks
 # on two cores), so its launchers compile as plain loops, 2.2x faster than parfors; the tests
 # that compare thread counts run their 1- and 2-thread cases in a child with 2 threads.
-MPI_RANKS ?= 1 2 3 4
+MPI_RANKS ?= 2 3 4
 test: export NUMBA_NUM_THREADS ?= 1
 test: $(STAMP) browser
 	$(PY) -m pytest -q -n 2 --dist loadfile --durations=25 tests

@@ -119,7 +119,7 @@ def kernel_digest(name, bindings, set_digest):
             stack.extend(_names(fn.__code__))
     for alias, target in sorted(seen):
         fn = registry.DEVICE.get(target) or registry.KERNELS.get(target)
-        h.update(f"{alias}->{target}\0".encode())
+        h.update(f"{alias}->{target}{' (outlined)' if target in registry.OUTLINED else ''}\0".encode())
         _code_digest(fn.__code__, h)
     return h.hexdigest()
 

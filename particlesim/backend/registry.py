@@ -24,6 +24,8 @@ CONSTANTS = {}
 REASSOCIABLE = set()
 #: reassociable kernels whose float32 builds may also use approximate reciprocals (see :func:`approximate`)
 APPROXIMATE = set()
+#: device helpers the CPU compiler keeps as calls instead of inlining (:func:`outlined`)
+OUTLINED = set()
 
 
 def _constants_of(fn):
@@ -121,4 +123,23 @@ def approximate(fn):
     if fn.__name__ not in REASSOCIABLE:
         raise ValueError(f"approximate: {fn.__name__!r} is not a reassociable kernel")
     APPROXIMATE.add(fn.__name__)
+    return fn
+
+
+def outlined(fn):
+    """Keep this device helper a function call in CPU builds instead of inlining it at every
+    call site (numba's ``inline="never"``; on CUDA, NVVM decides as for every helper).
+
+    For large helpers whose work dwarfs a call: the renderer's glyph and blob footprints (pixel
+    loops). Inlined, every call site compiles its own copy; outlined, a helper is compiled once
+    per signature and process and linked into each kernel that calls it (k_render_splat and
+    k_render_splat_private: 43 s of compiling inlined, 24 s with these two outlined; outlining
+    the whole per-particle splat too gave 15 s but made atomic point splats 2.5x slower, so it
+    stays inlined; measured, one thread). Small helpers in hot loops must stay inlined:
+    outlining every helper made the DEM step 2.5x slower (integration 0.68 against 4.3 ms per
+    step, 32,768 spheres). Apply it above ``@device``.
+    """
+    if fn.__name__ not in DEVICE:
+        raise ValueError(f"outlined: {fn.__name__!r} is not a registered device helper")
+    OUTLINED.add(fn.__name__)
     return fn

@@ -33,7 +33,9 @@ class CPUTarget:
     def device(self, fn):
         # error_model="numpy": no zero-division checks in the hot loops (the kernels
         # guard their divisions themselves)
-        return numba.njit(fn, error_model="numpy", nogil=True, inline="always")
+        from . import registry
+        inline = "never" if fn.__name__ in registry.OUTLINED else "always"
+        return numba.njit(fn, error_model="numpy", nogil=True, inline=inline)
 
     def finalize(self, ns):
         pass

@@ -25,7 +25,7 @@ Per-particle attributes come as arrays whose last axis is either the particle co
 (one value for all): ``pos, vel, heading`` ``(3, n)``, ``color`` ``(3, n)``, ``alpha, size``
 ``(n,)`` real, ``shape`` ``(n,)`` int (0 point, 1 blob, 2 streak, 3 oriented glyph).
 """
-from ..backend.registry import device, kernel
+from ..backend.registry import device, kernel, outlined
 
 RENDER_SHAPE_POINT = 0
 RENDER_SHAPE_BLOB = 1
@@ -108,6 +108,7 @@ def render_weight(d2, rad, foot):
     return real(0.0)  # noqa: F821
 
 
+@outlined
 @device
 def render_blob(img, off, excl, w, h, sx, sy, rad, foot, r, g, b):
     """A round footprint of radius ``rad`` pixels, normalised to deposit (r, g, b) in total.
@@ -159,6 +160,7 @@ def render_in_triangle(ax, ay, bx, by, cx, cy, px, py):
     return (e0 >= z and e1 >= z and e2 >= z) or (e0 <= z and e1 <= z and e2 <= z)
 
 
+@outlined
 @device
 def render_glyph(img, off, excl, w, h, sx, sy, ux, uy, half, r, g, b):
     """A filled triangle pointing along the unit screen direction (ux, uy), ``half`` pixels

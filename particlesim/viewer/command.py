@@ -106,8 +106,9 @@ def run(a):
 
     def _terminate(signum, frame):   # a batch system's SIGTERM ends the run as Ctrl-C does
         raise KeyboardInterrupt
+    previous = None
     try:
-        signal.signal(signal.SIGTERM, _terminate)
+        previous = signal.signal(signal.SIGTERM, _terminate)
     except ValueError:               # not the main thread (the viewer run from a script's thread)
         pass
     try:
@@ -118,6 +119,8 @@ def run(a):
     finally:
         if server is not None:
             server.stop()
+        if previous is not None:     # the caller's handler again (a script, a test process)
+            signal.signal(signal.SIGTERM, previous)
     if root:
         print("particlesim view: done", flush=True)
     return 0

@@ -240,30 +240,18 @@ def k_collider_force(i, pos, vel, radius, inv_mass, cp, ip, bc, force):
     dd = radius[i] + cp[6]
     r2 = rx * rx + ry * ry + rz * rz
     if r2 < dd * dd:
-        d = math.sqrt(r2)
-        if d > real(0.0):  # noqa: F821
-            inv_d = real(1.0) / d  # noqa: F821
-            nx = rx * inv_d
-            ny = ry * inv_d
-            nz = rz * inv_d
-        else:
-            # a centre on the collider's: pushed up along z, deterministically
-            nx = real(0.0)  # noqa: F821
-            ny = real(0.0)  # noqa: F821
-            nz = real(-1.0)  # noqa: F821
         vx = cp[3] - vel[0, i]
         vy = cp[4] - vel[1, i]
         vz = cp[5] - vel[2, i]
-        vn = vx * nx + vy * ny + vz * nz
         kn = cp[7]
-        kt = cp[10]
         eta = cp[8]
         im = inv_mass[i]
         if im > real(0.0):  # noqa: F821  (a fixed sphere, inv_mass 0, has no finite m_eff)
             eta += cp[9] * real(2.0) * math.sqrt(kn / im)  # noqa: F821
-        # the pair law's regrouping: spring and the normal part of the shear along n
-        a = -kn * (dd - d) - kt * vn
-        b = eta + kt
+        # the pair law; a centre on the collider's is pushed along -z, deterministically
+        z = real(0.0)  # noqa: F821
+        nx, ny, nz, a, b = contact_law(rx, ry, rz, r2, dd, vx, vy, vz, kn, cp[10], eta, z, z,  # noqa: F821
+                                       real(-1.0))  # noqa: F821
         fx += a * nx + b * vx
         fy += a * ny + b * vy
         fz += a * nz + b * vz

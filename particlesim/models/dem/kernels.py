@@ -53,10 +53,11 @@ def dem_init(k, data, mp):
 
 
 @device
-def dem_term(acc, k, j, rx, ry, rz, r2, data, mp):
-    dd = pair_contact_distance(data, mp, k, j)  # noqa: F821
-    if r2 >= dd * dd:
-        return acc
+def contact_law(rx, ry, rz, r2, dd, vx, vy, vz, kn, kt, eta, ux, uy, uz):
+    """The spring-dashpot-shear law of one touching contact (the module docstring), shared by
+    the sphere pairs and the collider: ``(nx, ny, nz, a, b)`` with the force ``a n + b v_rel``.
+    ``r``: centre to centre (r2 = |r|^2 < dd^2), ``v``: relative velocity, ``u``: the normal
+    used when the centres coincide (d = 0), so that the pair still separates deterministically."""
     d = math.sqrt(r2)  # noqa: F821
     if d > real(0.0):  # noqa: F821
         inv_d = real(1.0) / d  # noqa: F821
@@ -64,20 +65,29 @@ def dem_term(acc, k, j, rx, ry, rz, r2, data, mp):
         ny = ry * inv_d
         nz = rz * inv_d
     else:
-        # coincident centres: a fixed, antisymmetric normal (by index order) separates
-        # the pair deterministically instead of dividing by zero
-        nx = real(1.0) if j > k else real(-1.0)  # noqa: F821
-        ny = real(0.0)  # noqa: F821
-        nz = real(0.0)  # noqa: F821
+        nx = ux
+        ny = uy
+        nz = uz
+    vn = vx * nx + vy * ny + vz * nz
+    # spring and the normal part of the shear along n; dashpot and shear along v_rel
+    a = -kn * (dd - d) - kt * vn
+    b = eta + kt
+    return nx, ny, nz, a, b
+
+
+@device
+def dem_term(acc, k, j, rx, ry, rz, r2, data, mp):
+    dd = pair_contact_distance(data, mp, k, j)  # noqa: F821
+    if r2 >= dd * dd:
+        return acc
     vel = data[1]
     vx = vel[0, j] - vel[0, k]
     vy = vel[1, j] - vel[1, k]
     vz = vel[2, j] - vel[2, k]
-    vn = vx * nx + vy * ny + vz * nz
-    kt = mp[3]
-    # spring and the normal part of the shear along n; dashpot and shear along v_rel
-    a = -mp[0] * (dd - d) - kt * vn
-    b = pair_damping(data, mp, k, j) + kt  # noqa: F821
+    z = real(0.0)  # noqa: F821
+    # coincident centres: a fixed, antisymmetric normal (by index order)
+    nx, ny, nz, a, b = contact_law(rx, ry, rz, r2, dd, vx, vy, vz, mp[0], mp[3],  # noqa: F821
+                                   pair_damping(data, mp, k, j), real(1.0) if j > k else real(-1.0), z, z)  # noqa: F821
     c = mp[4]
     return (acc[0] + a * nx + b * vx + c * rx,
             acc[1] + a * ny + b * vy + c * ry,

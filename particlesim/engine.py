@@ -38,6 +38,12 @@ _NO_BAD = np.iinfo(np.int64).max
 BOUNDARY_CODES = {"reflect": REFLECT, "periodic": PERIODIC, "open": OPEN}
 
 
+def wall_bindings(boundary):
+    """The integrators' per-axis walls for ``[box] boundary`` (three names): ``wall_x ->
+    wall_reflect`` and so on (kernels/integrate.py), so the step holds no run-time mode test."""
+    return {f"wall_{a}": f"wall_{b}" for a, b in zip("xyz", boundary)}
+
+
 class TimeStepWarning(UserWarning):
     """dt is a large fraction of the contact time: contacts are under-resolved."""
 
@@ -139,6 +145,7 @@ class Engine:
     def kernel_set(self, grid_bindings):
         """The compiled algorithm set for this scene's models plus ``grid_bindings``."""
         b = dict(self.model_bindings)
+        b.update(wall_bindings(self.scene["box"]["boundary"]))
         b.update(grid_bindings)
         return self.be.kernel_set(self.precision, b)
 

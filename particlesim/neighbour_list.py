@@ -114,12 +114,21 @@ class VerletList:
         within the next block: the sort build; the atomic build's entries are the state order.)"""
         return self.half and grid.build_kind == "sort"
 
+    @staticmethod
+    def _forward(grid):
+        """Can the half list be built from the cells ahead only (``forward_sum``)? Where every
+        cell ahead holds only later entries: sort build, linear hash, no periodic axis."""
+        return grid.hash_kind == "linear" and not bool(np.any(grid.periodic))
+
     def _build_set(self, grid):
         b = grid_bindings(grid.build_kind, grid.hash_kind, (bool(np.any(grid.periodic)),))
         b.update(pair_init="list_init", grid_scan="scan_store", list_store=f"list_store_{self.layout}",
                  list_capacity=f"list_capacity_{self.layout}")
         if self._half_on(grid):
             b.update(grid_scan="scan_store_half", list_item=f"list_item_{self.layout}")
+            if self._forward(grid):
+                # each pair from its earlier entry: half the cells scanned, no side test
+                b.update(pair_sum="forward_sum", grid_scan="scan_store")
         return self.be.kernel_set(self.precision, b)
 
     def half_bindings(self, grid):

@@ -534,15 +534,51 @@ def test_resume_is_bitwise_with_a_verlet_list(tmp_path, model):
     assert 1 <= plain.nlist.builds < k + m
 
 
-def test_dem_half_list_equals_full_list():
+HALF_BOXES = {"periodic": "periodic", "walls": "reflect", "mixed": ["reflect", "periodic", "reflect"]}
+
+
+@pytest.mark.parametrize("box", sorted(HALF_BOXES))
+def test_dem_half_list_holds_each_pair_once(box):
+    """The half list's pairs against an O(N^2) reference at the build: every pair of entries
+    within cutoff + skin exactly once. Walls: built from the cells ahead (``forward_sum``); a
+    periodic axis: the 27-cell scan and its cyclic rule."""
+    from particlesim.models.dem import DEMModel
+    from particlesim.scene import validate
+    raw = {"scene": {"dt": 2e-3, "precision": "float64", "seed": 5, "max_dt_fraction": 1.0},
+           "box": {"lo": [0, 0, 0], "hi": [1, 0.8, 0.9], "boundary": HALF_BOXES[box]},
+           "particles": {"count": 1500, "init": "random", "radius": 0.025, "mass": 1.0},
+           "collisions": {"stiffness": 500.0, "damping": 0.5, "skin": 0.015}}
+    sim = DEMModel(validate(raw, "<pairs>"))
+    nl = sim.nlist
+    lists, order, data = nl.update(sim.grid, sim.n, sim._grid_arrays(), None, False)
+    assert nl.is_half and nl._forward(sim.grid) == (box == "walls")
+    pos = sim.be.to_host(data[0])[:, :sim.n].T
+    nbr, cnt = sim.be.to_host(lists[0]), sim.be.to_host(lists[1])[:sim.n]
+    got = [(k, int(j)) for k in range(sim.n) for j in nbr[k, :cnt[k]]]
+    assert len(got) == len(set(frozenset(p) for p in got))      # no pair twice
+    d = pos[:, None, :] - pos[None, :, :]
+    ext = np.array([1.0, 0.8, 0.9])
+    periodic = np.array([b == "periodic" for b in sim.scene["box"]["boundary"]])
+    d[..., periodic] -= ext[periodic] * np.round(d[..., periodic] / ext[periodic])
+    r = np.sqrt((d * d).sum(-1))
+    reach = nl.cutoff + nl.skin
+    want = {frozenset((int(a), int(b))) for a, b in zip(*np.nonzero(np.triu(r < reach, 1)))}
+    assert want and set(frozenset(p) for p in got) == want
+    if box == "walls":
+        assert all(j > k for k, j in got)                      # each pair from its earlier entry
+
+
+@pytest.mark.parametrize("box", sorted(HALF_BOXES))
+def test_dem_half_list_equals_full_list(box):
     """The half Verlet list (each contact once, Newton's third law, the coloured pass) against the
-    full list, float64, on a periodic gas (pairs across every wrap) with shear and attraction: the
-    forces, contact energy and largest overlap at each checked step, and the trajectory, to 1e-12."""
+    full list, float64, on a gas (periodic: pairs across every wrap; walls: the list built from the
+    cells ahead) with shear and attraction: the forces, contact energy and largest overlap at each
+    checked step, and the trajectory, to 1e-12."""
     from particlesim.models.dem import DEMModel
     from particlesim.scene import validate
     raw = {"scene": {"dt": 2e-3, "precision": "float64", "integrator": "velocity-verlet", "seed": 4,
                      "max_dt_fraction": 1.0},
-           "box": {"lo": [0, 0, 0], "hi": [1, 1, 1], "boundary": "periodic"},
+           "box": {"lo": [0, 0, 0], "hi": [1, 1, 1], "boundary": HALF_BOXES[box]},
            "particles": {"count": 900, "init": "random", "radius": 0.03, "mass": 1.0},
            "collisions": {"stiffness": 500.0, "damping": 0.5, "shear": 0.3, "attraction": 0.1, "skin": 0.01}}
     half, full = DEMModel(validate(raw, "<gas>")), DEMModel(validate(raw, "<gas>"))

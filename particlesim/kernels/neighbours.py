@@ -80,37 +80,12 @@ def scan_entries(acc, k, b, e, h, grid, xk, yk, zk, lx, ly, lz, px, py, pz, cut2
 
 
 @device
-def neighbour_sum(k, gp, gi, grid, data, mp):
-    """Accumulate ``pair_term`` over every neighbour of entry ``k`` within the cutoff.
-
-    Each (dy, dz) row of neighbour cells is split into at most two runs of consecutive x
-    cells (two only where a periodic x wraps). With thin x cells (``gi[6] = m > 1`` cells per
-    cutoff) a run covers only the cells within a cutoff of the particle's x. Grids whose consecutive cells are one
-    contiguous range (``grid_row_merge()``) scan a run as one range - 9 ranges instead of
-    27 cells; the others visit the run's cells one by one.
-    """
-    pos = data[0]
-    xk = pos[0, k]
-    yk = pos[1, k]
-    zk = pos[2, k]
-    # grid parameters into locals once: the compiler cannot hoist array reads past the
-    # model's writes
+def x_runs(xk, cx, gp, gi):
+    """The x cells of entry ``k``'s neighbour rows: the run ``[a0, a1]`` and, where a periodic
+    x wraps, ``[b0, b1]`` (empty: ``b1 < b0``). With thin x cells (``gi[6] = m > 1`` cells per
+    cutoff) a run covers only the cells within a cutoff of the particle's x ``xk``."""
     gx = gi[0]
-    gy = gi[1]
-    gz = gi[2]
     px = gi[3]
-    py = gi[4]
-    pz = gi[5]
-    lx = gp[6]
-    ly = gp[7]
-    lz = gp[8]
-    cut2 = gp[9]
-    cx = cell_coord(xk, gp[0], gp[3], gx)  # noqa: F821
-    cy = cell_coord(yk, gp[1], gp[4], gy)  # noqa: F821
-    cz = cell_coord(zk, gp[2], gp[5], gz)  # noqa: F821
-    ylo, yhi = axis_range(cy, gy, py)
-    zlo, zhi = axis_range(cz, gz, pz)
-    # x runs: [a0, a1] and, where the row wraps, [b0, b1]
     if gi[6] == 1:
         xlo, xhi = axis_range(cx, gx, px)
         a0 = cx + xlo
@@ -146,6 +121,40 @@ def neighbour_sum(k, gp, gi, grid, data, mp):
         b0 = 0
         b1 = a1 - gx
         a1 = gx - 1
+    return a0, a1, b0, b1
+
+
+@device
+def neighbour_sum(k, gp, gi, grid, data, mp):
+    """Accumulate ``pair_term`` over every neighbour of entry ``k`` within the cutoff.
+
+    Each (dy, dz) row of neighbour cells is split into at most two runs of consecutive x
+    cells (two only where a periodic x wraps; :func:`x_runs`). Grids whose consecutive cells are one
+    contiguous range (``grid_row_merge()``) scan a run as one range - 9 ranges instead of
+    27 cells; the others visit the run's cells one by one.
+    """
+    pos = data[0]
+    xk = pos[0, k]
+    yk = pos[1, k]
+    zk = pos[2, k]
+    # grid parameters into locals once: the compiler cannot hoist array reads past the
+    # model's writes
+    gx = gi[0]
+    gy = gi[1]
+    gz = gi[2]
+    px = gi[3]
+    py = gi[4]
+    pz = gi[5]
+    lx = gp[6]
+    ly = gp[7]
+    lz = gp[8]
+    cut2 = gp[9]
+    cx = cell_coord(xk, gp[0], gp[3], gx)  # noqa: F821
+    cy = cell_coord(yk, gp[1], gp[4], gy)  # noqa: F821
+    cz = cell_coord(zk, gp[2], gp[5], gz)  # noqa: F821
+    ylo, yhi = axis_range(cy, gy, py)
+    zlo, zhi = axis_range(cz, gz, pz)
+    a0, a1, b0, b1 = x_runs(xk, cx, gp, gi)
     acc = pair_init(k, data, mp)  # noqa: F821
     for dz in range(zlo, zhi):
         nz = wrap_cell(cz + dz, gz)
@@ -168,6 +177,51 @@ def neighbour_sum(k, gp, gi, grid, data, mp):
                         h = cell_hash(nx, ny, nz, gi)  # noqa: F821
                         acc = grid_scan(acc, k, grid_begin(grid, h), grid_end(grid, h), h,  # noqa: F821
                                         grid, xk, yk, zk, lx, ly, lz, px, py, pz, cut2, data, mp)
+    return acc
+
+
+@device
+def forward_sum(k, gp, gi, grid, data, mp):
+    """``neighbour_sum`` over the cells ahead of entry ``k`` only: the entries after ``k`` in its
+    own x run, the run of the row above (dy = +1), and the 9 runs of the layer above (dz = +1),
+    about half of the 27 cells. Every pair is met once, from its earlier entry, so a half list
+    built this way needs no test of which side keeps a pair, and scans half the candidates.
+
+    For a sort-built grid with the linear hash (cells in x, then y, then z order, one
+    contiguous range per run) and no periodic axis: there every cell ahead holds only later
+    entries. Elsewhere the half list keeps the 27-cell scan and its cyclic rule."""
+    pos = data[0]
+    xk = pos[0, k]
+    yk = pos[1, k]
+    zk = pos[2, k]
+    gy = gi[1]
+    gz = gi[2]
+    lx = gp[6]
+    ly = gp[7]
+    lz = gp[8]
+    cut2 = gp[9]
+    cx = cell_coord(xk, gp[0], gp[3], gi[0])  # noqa: F821
+    cy = cell_coord(yk, gp[1], gp[4], gy)  # noqa: F821
+    cz = cell_coord(zk, gp[2], gp[5], gz)  # noqa: F821
+    a0, a1, b0, b1 = x_runs(xk, cx, gp, gi)
+    acc = pair_init(k, data, mp)  # noqa: F821
+    # the own row: the later entries of the own cell, then the cells after it
+    h1 = cell_hash(a1, cy, cz, gi)  # noqa: F821
+    acc = grid_scan(acc, k, k + 1, grid_end(grid, h1), h1, grid, xk, yk, zk, lx, ly, lz, 0, 0, 0,  # noqa: F821
+                    cut2, data, mp)
+    if cy + 1 < gy:
+        h0 = cell_hash(a0, cy + 1, cz, gi)  # noqa: F821
+        h1 = cell_hash(a1, cy + 1, cz, gi)  # noqa: F821
+        acc = grid_scan(acc, k, grid_begin(grid, h0), grid_end(grid, h1), h0,  # noqa: F821
+                        grid, xk, yk, zk, lx, ly, lz, 0, 0, 0, cut2, data, mp)
+    if cz + 1 < gz:
+        ylo = -1 if cy > 0 else 0
+        yhi = 2 if cy < gy - 1 else 1
+        for dy in range(ylo, yhi):
+            h0 = cell_hash(a0, cy + dy, cz + 1, gi)  # noqa: F821
+            h1 = cell_hash(a1, cy + dy, cz + 1, gi)  # noqa: F821
+            acc = grid_scan(acc, k, grid_begin(grid, h0), grid_end(grid, h1), h0,  # noqa: F821
+                            grid, xk, yk, zk, lx, ly, lz, 0, 0, 0, cut2, data, mp)
     return acc
 
 
@@ -287,7 +341,9 @@ def k_list_moved(i, pos, ref, gp, gi, half2, moved):
     dx = min_image(pos[0, i] - ref[0, i], gp[6], gi[3])
     dy = min_image(pos[1, i] - ref[1, i], gp[7], gi[4])
     dz = min_image(pos[2, i] - ref[2, i], gp[8], gi[5])
-    if dx * dx + dy * dy + dz * dz > half2:
+    # read before the atomic: once one entry has set the flag the others only read it
+    # (every entry writing one word made the test 6x slower on 2 threads, measured at 65,536)
+    if dx * dx + dy * dy + dz * dz > half2 and moved[0] == 0:
         atomic_max(moved, 0, 1)  # noqa: F821
 
 

@@ -19,7 +19,7 @@ and the grid neither gathers nor reads the per-particle arrays.
 The force is evaluated as ``F = (spring - k_t v_n) n + (eta + k_t) v_rel + k_att r``, the
 same expression regrouped: one square root and one division per contact.
 """
-from ...backend.registry import device, kernel
+from ...backend.registry import approximate, device, kernel, reassociable
 
 
 @device
@@ -58,9 +58,12 @@ def contact_law(rx, ry, rz, r2, dd, vx, vy, vz, kn, kt, eta, ux, uy, uz):
     the sphere pairs and the collider: ``(nx, ny, nz, a, b)`` with the force ``a n + b v_rel``.
     ``r``: centre to centre (r2 = |r|^2 < dd^2), ``v``: relative velocity, ``u``: the normal
     used when the centres coincide (d = 0), so that the pair still separates deterministically."""
-    d = math.sqrt(r2)  # noqa: F821
-    if d > real(0.0):  # noqa: F821
-        inv_d = real(1.0) / d  # noqa: F821
+    # 1/sqrt then d = r2/sqrt(r2): in an @approximate build one reciprocal-square-root
+    # estimate and a Newton step instead of a square root and a division
+    d = real(0.0)  # noqa: F821
+    if r2 > real(0.0):  # noqa: F821
+        inv_d = real(1.0) / math.sqrt(r2)  # noqa: F821
+        d = r2 * inv_d
         nx = rx * inv_d
         ny = ry * inv_d
         nz = rz * inv_d
@@ -179,7 +182,9 @@ def scan_store_half(acc, k, b, e, h, grid, xk, yk, zk, lx, ly, lz, px, py, pz, c
 def k_list_build_half(i, gp, gi, grid, data, mp, cnt, need):
     """As ``k_list_build`` for a half list; ``need[1]`` = the largest cyclic distance from an
     entry to a kept candidate (the colouring's shortest block)."""
-    c = neighbour_sum(i, gp, gi, grid, data, mp)  # noqa: F821
+    # pair_sum: the 27-cell scan with the cyclic rule of scan_store_half, or (no periodic
+    # axis) forward_sum, the cells ahead only (neighbour_list.py: VerletList._build_set)
+    c = pair_sum(i, gp, gi, grid, data, mp)  # noqa: F821
     nbr = data[1]
     cap = list_capacity(nbr)  # noqa: F821
     if c > cap:
@@ -203,6 +208,8 @@ def half_block(b, nb, n):
     return b * n // nb, (b + 1) * n // nb
 
 
+@approximate
+@reassociable
 @kernel
 def k_pair_force_half(i, colour, nb, n, gp, gi, lists, data, mp, fs):
     """Block ``2 i + colour`` of the half list: for each entry k of the block and each kept

@@ -122,6 +122,7 @@ class KernelSet:
                 raise KeyError(f"binding {alias!r} -> unknown algorithm {name!r}")
             ns[alias] = ns[name]
         self._launchers = {}
+        self._warm = {}  # name -> a launcher that has run (compiled)
 
     def launcher(self, name):
         name = self.bindings.get(name, name)
@@ -166,13 +167,21 @@ class KernelSet:
         self._timed_run(name, self.target.run, int(n), (src, int(n_j)) + tuple(args))
 
     def _timed_run(self, name, run, n, args):
+        lk = self._warm.get(name)
+        if lk is not None:
+            # compiled already: no look at ``signatures`` (a numba dispatcher builds that list
+            # afresh, 13 us a launch: a tenth of a 16,384-sphere step)
+            run(lk, n, args)
+            return
         lk = self.launcher(name)
         sigs = getattr(lk, "signatures", None)
         if sigs is None or sigs:
             run(lk, n, args)
+            self._warm[name] = lk
             return
         # the launcher's first call compiles it (or loads it from the on-disk cache): timed
         # apart, so a run can report compile time and run time separately
         t = time.perf_counter()
         run(lk, n, args)
         COMPILE.add(name, time.perf_counter() - t)
+        self._warm[name] = lk

@@ -181,7 +181,10 @@ class VerletList:
             return True
         be = self.be
         ks = self._build_set(grid)
-        ks.launch("k_clear_counts", 1, self._flag)
+        if be.name == "cpu":
+            self._flag[0] = 0   # a one-element parallel launch costs more than the test itself
+        else:
+            ks.launch("k_clear_counts", 1, self._flag)
         ks.launch("k_list_moved", n, pos, self.ref, grid.gp, grid.gi, self._half2, self._flag)
         return int(be.to_host(self._flag)[0]) == 0
 
@@ -285,11 +288,16 @@ class VerletList:
 def _colour_blocks(n, span):
     """Blocks of the half pass's two-colour scheme for ``n`` entries whose kept candidates are at
     most ``span`` entries ahead (cyclically): as many as fit with every block at least ``span``
-    long, an even number (block nb-1 writes into block 0), or 1 (one serial block) below 2."""
+    long, an even number (block nb-1 writes into block 0), or 1 (one serial block) below 2.
+
+    A multiple of 4 where there are 4 or more: each colour then splits evenly over 2 (or 4)
+    threads (18 blocks, 9 a colour, left one thread idle for a ninth of the pass: 1.64 against
+    1.50 ms at 65,536 spheres on 2 threads). Never chosen from the thread count: the blocks fix
+    the order of every sum, and so the bits, for any number of threads."""
     if n <= 0:
         return 1
     nb = n // max(int(span), 1)
-    nb -= nb % 2
+    nb -= nb % (4 if nb >= 4 else 2)
     return nb if nb >= 2 else 1
 
 

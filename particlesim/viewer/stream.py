@@ -79,59 +79,76 @@ COLOR_NONE, COLOR_HEIGHT, COLOR_SCALAR, COLOR_MAGNITUDE = 0, 1, 2, 3
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _value(mode, pos, vals, up, i):
+def _finite_range(row, lo, hi):
+    """(min, max) of ``lo``, ``hi`` and the finite values of ``row`` (a NaN or Inf particle never
+    widens the range). Selects, not branches: the loop vectorises."""
+    a = lo
+    b = hi
+    for i in range(row.shape[0]):
+        x = row[i]
+        f = (x - x) == 0.0   # false for NaN and +-Inf
+        lo_x = x if f else lo
+        hi_x = x if f else hi
+        a = lo_x if lo_x < a else a
+        b = hi_x if hi_x > b else b
+    return a, b
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _colour_values(mode, pos, vals, up, v):
+    """v[i] = the colour value of particle i: height along ``up``, a scalar, or a vector's
+    magnitude. One loop per mode, so the mode is not tested per particle."""
+    n = pos.shape[1]
     if mode == COLOR_HEIGHT:
-        return pos[0, i] * up[0] + pos[1, i] * up[1] + pos[2, i] * up[2]
-    if mode == COLOR_SCALAR:
-        return vals[0, i]
-    a, b, c = vals[0, i], vals[1, i], vals[2, i]
-    return math.sqrt(a * a + b * b + c * c)
+        u0 = up[0]
+        u1 = up[1]
+        u2 = up[2]
+        for i in range(n):
+            v[i] = pos[0, i] * u0 + pos[1, i] * u1 + pos[2, i] * u2
+    elif mode == COLOR_SCALAR:
+        for i in range(n):
+            v[i] = vals[0, i]
+    else:
+        for i in range(n):
+            a = vals[0, i]
+            b = vals[1, i]
+            c = vals[2, i]
+            v[i] = math.sqrt(a * a + b * b + c * c)
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")
+def _quantise_row(row, lo, scale, top, out, stride, k):
+    """out[stride i + k] = row[i] mapped from [lo, lo + top / scale] to [0, top], rounded; below
+    the range or NaN: 0, above: top."""
+    for i in range(row.shape[0]):
+        t = (row[i] - lo) * scale
+        t = t if t > 0.0 else 0.0   # a NaN compares false: 0
+        t = t if t < top else top
+        out[stride * i + k] = t + 0.5
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
 def _quantise_soa(pos, box_lo, box_hi, mode, vals, up, q, cbytes, out):
     """Positions ``pos`` (3, n) -> ``q`` (3 n,) uint16 interleaved, colour values -> ``cbytes``
-    (n,) uint8. ``out`` (8,) float64 gets the quantisation box (lo, hi) and the colour range."""
+    (n,) uint8. ``out`` (8,) float64 gets the quantisation box (lo, hi) and the colour range.
+
+    Row by row, with no test of the colour mode per particle: 1M positions coloured by height
+    took 33-43 ms in one loop over the particles, 15 ms this way (measured beside a test run)."""
     n = pos.shape[1]
     lo = box_lo.copy()
     hi = box_hi.copy()
-    vmin, vmax = np.inf, -np.inf
-    for i in range(n):
-        for k in range(3):
-            x = pos[k, i]
-            if math.isfinite(x):   # a NaN or Inf particle never widens the box
-                if x < lo[k]:
-                    lo[k] = x
-                if x > hi[k]:
-                    hi[k] = x
-        if mode != COLOR_NONE:
-            v = _value(mode, pos, vals, up, i)
-            if math.isfinite(v):
-                if v < vmin:
-                    vmin = v
-                if v > vmax:
-                    vmax = v
-    scale = np.empty(3)
     for k in range(3):
+        lo[k], hi[k] = _finite_range(pos[k], lo[k], hi[k])
         if not hi[k] - lo[k] > 0:
             hi[k] = lo[k] + 1.0
-        scale[k] = QMAX / (hi[k] - lo[k])
-    cscale = 255.0 / (vmax - vmin) if vmax > vmin else 0.0
-    for i in range(n):
-        for k in range(3):
-            t = (pos[k, i] - lo[k]) * scale[k]
-            if not t > 0.0:        # below the box, or NaN
-                t = 0.0
-            elif t > QMAX:
-                t = QMAX
-            q[3 * i + k] = np.uint16(t + 0.5)
-        if mode != COLOR_NONE:
-            t = (_value(mode, pos, vals, up, i) - vmin) * cscale
-            if not t > 0.0:
-                t = 0.0
-            elif t > 255.0:
-                t = 255.0
-            cbytes[i] = np.uint8(t + 0.5)
+        _quantise_row(pos[k], lo[k], QMAX / (hi[k] - lo[k]), float(QMAX), q, 3, k)
+    vmin, vmax = np.inf, -np.inf
+    if mode != COLOR_NONE:
+        v = np.empty(n, pos.dtype)
+        _colour_values(mode, pos, vals, up, v)
+        vmin, vmax = _finite_range(v, np.inf, -np.inf)
+        cscale = 255.0 / (vmax - vmin) if vmax > vmin else 0.0
+        _quantise_row(v, vmin, cscale, 255.0, cbytes, 1, 0)
     for k in range(3):
         out[k] = lo[k]
         out[3 + k] = hi[k]

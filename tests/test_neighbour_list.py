@@ -609,7 +609,7 @@ def test_dem_half_list_equals_full_list(box):
 
 
 def test_dem_auto_skin_choice():
-    """``[collisions] skin = "auto"`` (the default): a half list of 0.125 x the contact distance on
+    """``[collisions] skin = "auto"`` (the default): a half list of AUTO_SKIN_FRACTION x the contact distance on
     the CPU; none when the start's fastest sphere would rebuild it every step or two, with
     ``[[pour]]`` births, or explicitly off (0)."""
     from particlesim.models.dem.model import AUTO_SKIN_FRACTION

@@ -9,6 +9,27 @@ from . import cache
 from .atomics import atomic_add as _cpu_atomic_add
 from .atomics import atomic_max as _cpu_atomic_max
 
+#: LLVM vectorises a loop over several arrays only behind run-time checks that they do not
+#: overlap (numba cannot tell it), and gives up past a budget of such checks. The velocity-Verlet
+#: drift (positions, velocities and predicted velocities written; forces, masses, radii and the
+#: parameters read) was over it in a plain loop: 4.5x slower than vectorised (0.92 against
+#: 0.20 ms at 65,536 spheres, one thread; measured). A parfor is not checked (numba marks its
+#: arrays as not aliasing), so only the one-thread builds lost. The checks keep the result
+#: exact: a loop whose arrays overlap runs the scalar code. Process-wide, set once, before any
+#: kernel compiles; :attr:`CPUTarget.variant` names it, so machine code cached without it is
+#: not reused.
+LLVM_OPTIONS = ("-vectorize-memory-check-threshold=512",)
+_CODEGEN = "/vmc512"
+
+
+def _set_llvm_options():
+    import llvmlite.binding as llvm
+    for opt in LLVM_OPTIONS:
+        llvm.set_option("particlesim", opt)
+
+
+_set_llvm_options()
+
 
 class CPUTarget:
     """``numba.njit`` device functions, ``prange`` launchers."""
@@ -28,7 +49,7 @@ class CPUTarget:
 
     @property
     def variant(self):
-        return "" if self.parallel else "/serial"
+        return ("" if self.parallel else "/serial") + _CODEGEN
 
     def device(self, fn):
         # error_model="numpy": no zero-division checks in the hot loops (the kernels

@@ -77,6 +77,26 @@ def test_round_trip_fixed_count(tmp_path, dtype):
     assert "energy: 3 samples, first 1.5, last 3" in text
 
 
+def test_observable_sample_of_an_unpublished_frame_is_not_read(tmp_path):
+    """A writer killed between an observable's step and the frame's position step (the frame's
+    last write) leaves one sample more than complete frames: the reader keeps the samples of
+    the complete frames only, as a resumed writer does (test_kill_safety found the window)."""
+    path = tmp_path / "killed.h5"
+    with TrajectoryWriter(path, n_capacity=4, **BOX) as w:
+        for k in range(3):
+            w.write_frame(10 * k, 0.5 * k, position=np.full((4, 3), 0.1 * k), observables={"energy": 0.5 * k})
+    with h5py.File(path, "r+") as f:   # the interrupted frame 3: its observable, not its position
+        og = f["observables/energy"]
+        for name, v in (("value", 1.5), ("time", 1.5), ("step", 30)):
+            og[name].resize(4, axis=0)
+            og[name][3] = v
+    with Trajectory(path) as traj:
+        assert traj.n_frames == 3
+        steps, times, e = traj.observable("energy")
+        np.testing.assert_array_equal(steps, [0, 10, 20])
+        np.testing.assert_array_equal(e, [0.0, 0.5, 1.0])
+
+
 def test_varying_count_and_growth(tmp_path):
     path = tmp_path / "vary.h5"
     rng = np.random.default_rng(2)

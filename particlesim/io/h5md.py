@@ -1169,6 +1169,12 @@ class Trajectory:
         except OSError as e:
             raise H5MDError(f"{self.path}: cannot read observable {name!r} ({e})") from e
         m = min(len(steps), len(times), len(values), _complete_prefix(steps, times))
+        if self.creator_name == CREATOR:
+            # particlesim writes each sample with a frame and publishes the frame's position
+            # step last (TrajectoryWriter._write): a sample past the last complete frame is
+            # from a frame that a killed writer did not finish, as the append path counts it
+            last = int(self._steps[-1]) if self._n else None
+            m = 0 if last is None else min(m, int(np.searchsorted(steps[:m], last, side="right")))
         return steps[:m], times[:m], values[:m]
 
     def close(self):

@@ -181,10 +181,7 @@ class VerletList:
             return True
         be = self.be
         ks = self._build_set(grid)
-        if be.name == "cpu":
-            self._flag[0] = 0   # a one-element parallel launch costs more than the test itself
-        else:
-            ks.launch("k_clear_counts", 1, self._flag)
+        ks.launch("k_clear_counts", 1, self._flag)
         ks.launch("k_list_moved", n, pos, self.ref, grid.gp, grid.gi, self._half2, self._flag)
         return int(be.to_host(self._flag)[0]) == 0
 

@@ -74,7 +74,10 @@ class ParticleState:
             if a not in ATTRIBUTES:
                 raise KeyError(f"unknown particle attribute {a!r}")
         self.capacity = 0
-        self.n = 0
+        self._n = 0            # the live count on the host; None while only the device knows it
+        self._bound = 0        # an upper bound of the live count, always known on the host
+        self._count = backend.zeros(1, np.int64)   # the live count on the device
+        self._count_stale = False                  # the host set n since the device last saw it
         self.arrays = {}
         self._spare = {}
         self._src = None
@@ -85,6 +88,72 @@ class ParticleState:
         comps, kind, _ = ATTRIBUTES[name]
         dt = self.dtype if kind == "real" else np.dtype(kind)
         return ((comps, capacity) if comps > 1 else (capacity,)), dt
+
+    # -- the live count -------------------------------------------------------------------
+    # The count lives on the host and on the device. A step that changes it on the device
+    # (births placed at the device count, compaction of deaths: :meth:`compact_deferred`,
+    # :meth:`add_deferred`) leaves the host only an upper bound, and kernels launched over the
+    # bound skip the slots past the device count. Reading ``n`` then copies the count back once;
+    # a GPU step that never reads it never waits for the host (issue 18). On the CPU the two are
+    # the same memory, so the host count is always exact.
+    @property
+    def n(self):
+        """The number of live particles (int); reading it after a deferred change costs one
+        device-to-host copy."""
+        if self._n is None:
+            self._n = self._bound = int(self.be.to_host(self._count)[0])
+        return self._n
+
+    @n.setter
+    def n(self, value):
+        self._n = self._bound = int(value)
+        self._count_stale = True
+
+    @property
+    def n_bound(self):
+        """An upper bound of :attr:`n` known without a copy (``n`` itself when exact)."""
+        return self._n if self._n is not None else self._bound
+
+    @property
+    def n_known(self):
+        """Whether :attr:`n` is known on the host without a copy."""
+        return self._n is not None
+
+    def learn(self, n):
+        """The host learned the live count ``n`` from a copy of the device count it made (the
+        device holds it already: no launch follows)."""
+        self._n = self._bound = int(n)
+
+    def count(self):
+        """The live count on the device: an int64 array of one entry (kernels read ``[0]``)."""
+        if self._count_stale:
+            if self.be.name == "cpu":
+                self._count[0] = self._n
+            else:
+                self._kernels().launch("k_set_count", 1, self._count, self._n)
+            self._count_stale = False
+        return self._count
+
+    def add_deferred(self, m):
+        """The live count grows by ``m`` on the device (births written at the device count);
+        the host keeps the count if it knew it, else the bound grows by ``m``."""
+        m = int(m)
+        if m == 0:
+            return
+        cnt = self.count()
+        if self.be.name == "cpu":
+            cnt[0] += m
+        else:
+            self._kernels().launch("k_add_count", 1, cnt, m)
+        if self._n is not None:
+            self._n += m
+        self._bound += m
+
+    def reserve(self, m):
+        """Make room for ``m`` more particles than live now, reading the exact count only when
+        the bound alone would need more than the capacity."""
+        if self.n_bound + m > self.capacity and self.n + m > self.capacity:
+            self.grow(max(2 * self.capacity, self.n + m))
 
     # -- roles ---------------------------------------------------------------------------
     def role(self, name):
@@ -118,11 +187,21 @@ class ParticleState:
             shape, dt = self._shape_dtype(name, capacity)
             new = self.be.zeros(shape, dt)
             old = self.arrays.get(name)
-            if old is not None and self.n:
-                self._put(old, new, 0, self.n)
+            if old is not None and self.n_bound:
+                # the bound: the slots past the live count are copied too, a copy cheaper
+                # than a wait for the exact count
+                self._put(old, new, 0, self.n_bound)
             self.arrays[name] = new
         self.capacity = capacity
         self._reserve_compaction()
+        if self.be.name != "cpu":
+            # a device allocation waits for the device: the arrays compaction gathers into are
+            # made with the capacity, not at the first death inside a step (the CPU makes them
+            # at the first permutation, so a scene without deaths never holds them)
+            self._source_index()
+            for name in self.names:
+                if ATTRIBUTES[name][2] != "scratch":
+                    self._spare[name] = self.be.empty(*self._shape_dtype(name, capacity))
 
     def _reserve_compaction(self):
         """Compaction's tile offsets and scan levels for the capacity: compaction runs every
@@ -223,11 +302,43 @@ class ParticleState:
         kept = int(self.be.to_host(offsets[nt:nt + 1])[0])
         if kept == n:
             return n
-        if self._src is None or self._src.shape[0] < self.capacity:
-            self._src = self.be.empty(self.capacity, np.int64)
-        ks.launch("k_tile_compact_index", nt, flags, n, tile, offsets, self._src)
+        ks.launch("k_tile_compact_index", nt, flags, n, tile, offsets, self._source_index())
         self.permute(self._src, kept)
         return kept
+
+    def _source_index(self):
+        if self._src is None or self._src.shape[0] < self.capacity:
+            self._src = self.be.empty(self.capacity, np.int64)
+        return self._src
+
+    def compact_deferred(self, flags):
+        """:meth:`compact` with the new count left on the device: no device-to-host copy.
+
+        ``flags``: backend int array of at least :attr:`n_bound` entries (only the first
+        ``n`` are read). Every attribute but the scratch ones is gathered over the bound
+        (the slots past the kept count receive copies of slot 0, dead data), so no launch
+        waits for the count. On the CPU the count is read at once (it is host memory) and
+        this is :meth:`compact`. Returns nothing: read :attr:`n` for the count (a copy).
+        """
+        if self.be.name == "cpu" or self._n is not None and self._n == 0:
+            self.compact(flags)
+            return
+        bound = self.n_bound
+        if bound == 0:
+            return
+        ks = self._kernels()
+        tile, nt = tile_layout(bound, self.be.name)
+        if self._offsets is None or self._offsets.shape[0] < nt + 1:
+            self._reserve_compaction()
+        offsets, cnt = self._offsets, self.count()
+        ks.launch("k_tile_count_flags_live", nt, flags, cnt, tile, offsets)
+        prefix_sum(self.be, ks).scan_in_place(offsets, nt)   # offsets[nt] = kept, on the device
+        src = self._source_index()
+        ks.launch("k_tile_compact_index_live", nt, flags, cnt, tile, offsets, src)
+        ks.launch("k_index_tail", bound, offsets, nt, src)   # slots kept .. bound - 1 read slot 0
+        ks.launch("k_copy_int", 1, offsets, nt, cnt, 0)      # the device count is the kept count
+        self.permute(src, bound)
+        self._n, self._bound, self._count_stale = None, bound, False
 
     def append(self, **host_arrays):
         """Append particles given as host arrays (``pos=(m, 3)``, ``id=(m,)``, a k-component

@@ -6,12 +6,11 @@ device array's ``copy_to_host`` and element reads), so a copy that bypasses
 :class:`particlesim.backend.Backend` is counted too. Checks and output are kept out of the
 measured steps (``check_every`` beyond them, no writer): they read results on purpose.
 
-Plain DEM (``cube`` with the 27-cell loop every step: ``[collisions] skin = 0``) and the
-Vicsek model need no copy and no allocation. A Reeves step allocates nothing, but still reads
-its new live count: compaction's kept count (one copy a step), and with ``[[division]]`` rules
-the children's count and the id-overflow flag (one more copy, both values in it). Launching
-over the capacity with the live count read on the device would take both away; the counts
-here pin where that work stands.
+Plain DEM (``cube`` with the 27-cell loop every step: ``[collisions] skin = 0``), boids, the
+Vicsek model and a Reeves fountain need no copy and no allocation: a Reeves step keeps its live
+count on the device (births at the device count, deaths by deferred compaction, launches over a
+host bound of the count). With ``[[division]]`` rules one copy a step is left: the children's
+count, which sizes the capacity, with the id-overflow flag and the live count in the same copy.
 """
 import threading
 
@@ -78,6 +77,7 @@ def _traffic(monkeypatch, sc, warm=2, steps=2):
 
 @pytest.mark.parametrize("name,overrides", [
     ("cube", ["particles.count=64", "collisions.skin=0"]),
+    ("flock", ["particles.count=64"]),
     ("vicsek", ["particles.count=64"]),
 ])
 def test_plain_steps_on_cuda_need_no_copy_and_no_allocation(monkeypatch, name, overrides):
@@ -86,13 +86,19 @@ def test_plain_steps_on_cuda_need_no_copy_and_no_allocation(monkeypatch, name, o
     assert t.copies == [] and t.allocs == []
 
 
-def test_reeves_steps_on_cuda_allocate_nothing_and_read_one_count_each(monkeypatch):
+def test_reeves_steps_on_cuda_copy_and_allocate_nothing(monkeypatch):
     sc = _scene("fountain", [("rate_mean = 400.0", "rate_mean = 8.0"),
                              ("rate_variance = 100.0", "rate_variance = 2.0")])
-    t, sim = _traffic(monkeypatch, sc, steps=2)
-    assert sim.n > 0
-    assert t.allocs == []
-    assert t.copies == ["copy_to_host"] * 2           # compaction's kept count, once a step
+    t, sim = _traffic(monkeypatch, sc, steps=3)
+    assert t.allocs == [] and t.copies == []
+    # the count was left on the device; reading it (one copy) gives the particles a CPU run has
+    assert not sim.state.n_known
+    ref = ps.make_simulation(sc, backend="cpu")
+    ref.step(2 + 3)
+    assert sim.state.n == ref.state.n > 0
+    got, want = sim.state.to_host(["id", "pos"]), ref.state.to_host(["id", "pos"])
+    np.testing.assert_array_equal(got["id"], want["id"])
+    np.testing.assert_allclose(got["pos"], want["pos"], rtol=1e-5, atol=1e-6)
 
 
 def test_reeves_division_on_cuda_allocates_nothing_and_reads_two_counts(monkeypatch):
@@ -102,5 +108,5 @@ def test_reeves_division_on_cuda_allocates_nothing_and_reads_two_counts(monkeypa
     t, sim = _traffic(monkeypatch, sc, warm=3, steps=2)
     assert sim.n > 0
     assert t.allocs == []
-    # per step: (children, id overflow) in one copy, then compaction's kept count
-    assert t.copies == ["copy_to_host"] * 4
+    # per step: (children, id overflow, live count) in one copy; compaction leaves its count on the device
+    assert t.copies == ["copy_to_host"] * 2

@@ -141,6 +141,13 @@ def _explicit(real):
         "k_radix_scatter": [[fl, fl, _S(I), _S(I), _S(I), _S(I), _S(I), fl, fl, fl, fl]],
         # scan.py scan_in_place (arr, m, tile, sums): radix histograms (int32), compaction offsets (int64)
         "k_tile_offsets_in_place": [[fl, _S(I), _S(I), iv], [iv, _S(I), _S(I), iv]],
+        # state.py compact (flags: int32, n, tile, counts / offsets, src): the exact compaction, whose
+        # CUDA callers are migration and the deaths of models other than Reeves (none in a scene)
+        "k_tile_count_flags": [[fl, _S(I), _S(I), iv]],
+        "k_tile_compact_index": [[fl, _S(I), _S(I), iv, iv]],
+        # models/reeves/model.py _step_once: births' division marks at the device count, for rules
+        # whose event recurs (src, dst: int32, count, offset)
+        "k_put_scalar_at_count": [[fl, fl, iv, _S(I)]],
         # scan.py, models/reeves/model.py _divide (src, s0, dst, d0)
         "k_copy_int": [[iv, _S(I), iv, _S(I)], [iv, _S(I), fl, _S(I)], [fl, _S(I), iv, _S(I)]],
         # reduction.py finish (part, m, tile, out): levels 2+ of a reduction over more than 64 tiles

@@ -26,6 +26,51 @@ def k_tile_count_flags(i, flags, n, tile, counts):
 
 
 @kernel
+def k_tile_count_flags_live(i, flags, count, tile, counts):
+    """``k_tile_count_flags`` over the live count on the device (``count[0]``): the launch is
+    sized by a bound the host knows, so it needs no copy of the count."""
+    c = 0
+    b = i * tile
+    e = min(b + tile, count[0])
+    for k in range(b, e):
+        if flags[k] != 0:
+            c += 1
+    counts[i] = c
+
+
+@kernel
+def k_tile_compact_index_live(i, flags, count, tile, offsets, src_index):
+    """``k_tile_compact_index`` over the live count on the device (``count[0]``)."""
+    o = offsets[i]
+    b = i * tile
+    e = min(b + tile, count[0])
+    for k in range(b, e):
+        if flags[k] != 0:
+            src_index[o] = k
+            o += 1
+
+
+@kernel
+def k_index_tail(i, offsets, nt, src_index):
+    """src_index[i] = 0 past the kept count (``offsets[nt]``): a gather launched over a bound
+    then reads a valid slot everywhere (what lands past the count is dead)."""
+    if i >= offsets[nt]:
+        src_index[i] = 0
+
+
+@kernel
+def k_set_count(i, count, v):
+    """count[0] = v: the host's live count to the device without a copy."""
+    count[0] = v
+
+
+@kernel
+def k_add_count(i, count, v):
+    """count[0] += v (births written at the device count)."""
+    count[0] += v
+
+
+@kernel
 def k_scan_exclusive(i, arr, m):
     """One thread: arr[0:m] <- exclusive prefix sum; arr[m] <- total (arr has m + 1 entries)."""
     s = 0
@@ -58,6 +103,12 @@ def k_put_vec(i, src, dst, offset):
 @kernel
 def k_put_scalar(i, src, dst, offset):
     dst[offset + i] = src[i]
+
+
+@kernel
+def k_put_scalar_at_count(i, src, dst, count, offset):
+    """dst[count[0] + offset + i] = src[i]: ``k_put_scalar`` at the live count on the device."""
+    dst[count[0] + offset + i] = src[i]
 
 
 @kernel

@@ -247,15 +247,16 @@ def reeves_init(slot, seed, ident, kstep, pbase, cx, cy, cz, bvx, bvy, bvz, mr, 
 
 
 @kernel
-def k_reeves_emit(i, n0, k0, id0, seed, step, e, pbase, ep, ei, pos, vel, ids, life, age, grp, color, alpha,
-                  size, shape, flags, keep):
-    """Birth ``k = k0 + i`` of emitter ``e`` this step goes to slot ``n0 + i`` with id ``id0 + k``.
+def k_reeves_emit(i, count, n0, k0, id0, seed, step, e, pbase, ep, ei, pos, vel, ids, life, age, grp, color,
+                  alpha, size, shape, flags, keep):
+    """Birth ``k = k0 + i`` of emitter ``e`` this step goes to slot ``count[0] + n0 + i`` with id
+    ``id0 + k`` (``count``: the live count on the device, so the host need not know it).
 
     A run on one rank launches all births (``k0 = 0``); under MPI a rank launches its share
     ``k0 .. k0 + m - 1``: the birth, its id and its random numbers depend on ``k`` only.
     (``pbase`` is 0; it is an argument because literal arguments to the inlined helper
     trip numba's parfor array analysis.)"""
-    slot = n0 + i
+    slot = count[0] + n0 + i
     k = k0 + i
     ident = (e << 40) + k
     reeves_init(slot, seed, ident, step, pbase,  # noqa: F821
@@ -279,15 +280,16 @@ def reeves_child_shift(pid, cb):
 
 
 @kernel
-def k_reeves_child_count(i, seed, div, ids, dv, cnt, cb, once, divided, err):
-    """cnt[i] = number of children parent i spawns this step (0 unless div[i] names a rule).
+def k_reeves_child_count(i, count, seed, div, ids, dv, cnt, cb, once, divided, err):
+    """cnt[i] = number of children parent i spawns this step (0 unless div[i] names a rule;
+    0 past the live count ``count[0]``: the launch may be sized by a bound of it).
 
     ``dv[r] = [count_mean, count_variance]``: N = floor(mean + variance (2u - 1) + u'),
     Reeves' rule with stochastic rounding, so E[N] = mean. With ``once`` (rules whose event
     can recur), a particle divides at most once (``divided[i]`` records it). ``err[0]`` is
     set when a child's id would not fit (index >= 2**cb or no free chunk in 63 bits).
     """
-    r = div[i] - 1
+    r = div[i] - 1 if i < count[0] else -1
     c = 0
     if r >= 0 and once != 0:
         if divided[i] != 0:
@@ -358,10 +360,11 @@ def k_reeves_children(i, n0, cb, seed, div, cnt, off, dvi, ep, ei, pos, vel, ids
 
 
 @kernel
-def k_reeves_user_emit(i, n0, k0, seed, step, e, pbase, u, up, ud, arr):
-    """User attribute ``u`` of birth k0 + i of emitter e (slot n0 + i): up[e, u] = [mean, spread, min, max]."""
+def k_reeves_user_emit(i, count, n0, k0, seed, step, e, pbase, u, up, ud, arr):
+    """User attribute ``u`` of birth k0 + i of emitter e (slot count[0] + n0 + i): up[e, u] = [mean,
+    spread, min, max]."""
     ident = (e << 40) + k0 + i
-    arr[n0 + i] = reeves_draw(ud[e, u], up[e, u, 0], up[e, u, 1], up[e, u, 2], up[e, u, 3],  # noqa: F821
+    arr[count[0] + n0 + i] = reeves_draw(ud[e, u], up[e, u, 0], up[e, u, 1], up[e, u, 2], up[e, u, 3],  # noqa: F821
                               seed, ident, pbase + RV_PR_USER + u, step, 0)
 
 

@@ -149,9 +149,12 @@ def reeves_accel(x, y, z, vx, vy, vz, nf, fi, fp):
 
 
 @kernel
-def k_reeves_step(i, dt, nf, fi, fp, gi, gp, di, dp, pos, vel, age, life, grp, color, alpha, size, flags,
-                  keep, div):
-    """Advance particle i one step; write its keep and division flags."""
+def k_reeves_step(i, count, dt, nf, fi, fp, gi, gp, di, dp, pos, vel, age, life, grp, color, alpha, size,
+                  flags, keep, div):
+    """Advance particle i one step; write its keep and division flags. Slots past the live count
+    ``count[0]`` are skipped (the launch may be sized by a bound of it)."""
+    if i >= count[0]:
+        return
     x = pos[0, i]
     y = pos[1, i]
     z = pos[2, i]
@@ -293,6 +296,7 @@ def k_reeves_step(i, dt, nf, fi, fp, gi, gp, di, dp, pos, vel, age, life, grp, c
 
 
 @kernel
-def k_reeves_user_rate(i, dt, grp, urate, arr):
-    """User attribute: arr += urate[group] * dt."""
-    arr[i] += urate[grp[i]] * dt
+def k_reeves_user_rate(i, count, dt, grp, urate, arr):
+    """User attribute: arr += urate[group] * dt (slots below the live count ``count[0]``)."""
+    if i < count[0]:
+        arr[i] += urate[grp[i]] * dt

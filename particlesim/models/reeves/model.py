@@ -276,7 +276,8 @@ class ReevesSimulation(Engine):
             names += (user_attribute(u),)
         self.state = ParticleState(self.be, self.dtype, at["capacity"], names)
         self.next_id = 0
-        self.last = {"births": 0, "deaths": 0, "children": 0}
+        self._last = {"births": 0, "deaths": 0, "children": 0}
+        self._pending = (0, 0)                  # (births, children) of the step whose deaths are unread
 
         be, dt = self.be, self.dtype
         self.flags = be.asarray([int(a in self.use) for a in OPTIONAL], np.int64)
@@ -341,7 +342,9 @@ class ReevesSimulation(Engine):
                     default=1)
         self.child_bits = max(1, bound.bit_length())
         self._err = be.zeros(1, np.int32)
-        self._div_out = be.zeros(2, np.int64)   # (children this step, id overflow): one copy to the host
+        # (children this step, id overflow, live count): one copy to the host
+        self._div_out = be.zeros(3, np.int64)
+        self._before = be.zeros(1, np.int64)    # the live count before this step's compaction
         self.gp, self.gi = be.asarray(gp, dt), be.asarray(gi, np.int64)
         self.dv, self.dvi = be.asarray(dv, dt), be.asarray(dvi, np.int64)
 
@@ -516,9 +519,13 @@ class ReevesSimulation(Engine):
 
     # -- the step ------------------------------------------------------------------------------
     def _step_once(self):
+        # The live count stays on the device through the step (births at the device count,
+        # deaths by deferred compaction; launches over the host's bound of it skip the slots
+        # past it): a GPU step without division copies nothing to the host. Division reads its
+        # children's count, which sizes the capacity, and the exact live count in that copy.
         st, ks, be = self.state, self.ks, self.be
         s, t = self.step_count, self.step_count * self.dt
-        self._ensure_capacity(st.n)  # the state may have grown outside the step (migration)
+        self._ensure_capacity(st.n_bound)  # the state may have grown outside the step (migration)
         if self._keyframed:
             self._upload_emitters(t)
         else:
@@ -534,44 +541,64 @@ class ReevesSimulation(Engine):
         births = sum(k1 - k0 for k0, k1 in shares)
         with self.timer.phase("emit"):
             if total:
-                self._ensure_capacity(st.n + births)
+                st.reserve(births)
+                self._ensure_capacity(st.capacity)
                 pos, vel, ids, life, age, grp, color, alpha, size, shape = self._arrays()
-                n0 = st.n
+                cnt, o = st.count(), 0     # birth slots: the device count plus o
                 for e, m in enumerate(counts):
                     k0, k1 = shares[e]
                     if k1 > k0:
-                        ks.launch("k_reeves_emit", k1 - k0, n0, k0, self.next_id, self.seed, s, e, 0, self.ep,
+                        ks.launch("k_reeves_emit", k1 - k0, cnt, o, k0, self.next_id, self.seed, s, e, 0, self.ep,
                                   self.ei, pos, vel, ids, life, age, grp, color, alpha, size, shape, self.flags,
                                   self.keep)
                         for u, name in enumerate(self.users):
-                            ks.launch("k_reeves_user_emit", k1 - k0, n0, k0, self.seed, s, e, 0, u, self.up,
+                            ks.launch("k_reeves_user_emit", k1 - k0, cnt, o, k0, self.seed, s, e, 0, u, self.up,
                                       self.ud, st[user_attribute(name)])
                         if self._once:
-                            ks.launch("k_put_scalar", k1 - k0, self._zeros_int(k1 - k0), st["divided"], n0)
-                        n0 += k1 - k0
+                            ks.launch("k_put_scalar_at_count", k1 - k0, self._zeros_int(k1 - k0), st["divided"],
+                                      cnt, o)
+                        o += k1 - k0
                     self.next_id += m
-                st.n = n0
-        n = st.n
+                st.add_deferred(o)
+        n = st.n_bound
         pos, vel, ids, life, age, grp, color, alpha, size, shape = self._arrays()
         with self.timer.phase("integrate"):
-            ks.launch("k_reeves_step", n, self.dtype.type(self.dt), self.nforces, self.fi, self.fp, self.gi,
+            cnt = st.count()
+            ks.launch("k_reeves_step", n, cnt, self.dtype.type(self.dt), self.nforces, self.fi, self.fp, self.gi,
                       self.gp, self.di, self.dp, pos, vel, age, life, grp, color, alpha, size, self.flags,
                       self.keep, self.div)
             for u, name in enumerate(self.users):
                 if self._urate_any[u]:
-                    ks.launch("k_reeves_user_rate", n, self.dtype.type(self.dt), grp, self.urate[u],
+                    ks.launch("k_reeves_user_rate", n, cnt, self.dtype.type(self.dt), grp, self.urate[u],
                               st[user_attribute(name)])
         children = 0
         if self.nrules and n:
             with self.timer.phase("divide"):
                 children = self._divide(n)
         with self.timer.phase("compact"):
-            total = st.n
-            kept = st.compact(self.keep)
-        self.last = {"births": births, "deaths": total - kept, "children": children}
+            # the count before compaction, kept on the device: deaths are read only if asked for
+            ks.launch("k_copy_int", 1, st.count(), 0, self._before, 0)
+            st.compact_deferred(self.keep)
+        self._last = None
+        self._pending = (births, children)
         # no force pass (the particles do not interact): under MPI the particles that left
         # this rank's slab move to their owners
         self.ctx.migrate()
+
+    @property
+    def last(self):
+        """This step's events: ``{"births", "deaths", "children"}`` (ints). The deaths are the
+        count before compaction less the count after: reading them after a deferred
+        compaction copies both counts to the host."""
+        if self._last is None:
+            births, children = self._pending
+            before = int(self.be.to_host(self._before)[0])
+            self._last = {"births": births, "deaths": before - self.state.n, "children": children}
+        return self._last
+
+    @last.setter
+    def last(self, value):
+        self._last = value
 
     def _zeros_int(self, m):
         z = getattr(self, "_zi", None)
@@ -579,16 +606,19 @@ class ReevesSimulation(Engine):
             z = self._zi = self.be.zeros(max(m, 64), np.int32)
         return z
 
-    def _divide(self, n):
+    def _divide(self, bound):
         st, ks, be = self.state, self.ks, self.be
         divided = st["divided"] if self._once else self._dummy_int
-        ks.launch("k_reeves_child_count", n, self.seed, self.div, st["id"], self.dv, self.cnt, self.child_bits,
-                  1 if self._once else 0, divided, self._err)
-        total = prefix_sum(be, ks).offsets(self.cnt, n, self.off)  # each parent's first child slot
-        # the children's count and the id-overflow flag come back in one device-to-host copy
+        cnt = st.count()
+        ks.launch("k_reeves_child_count", bound, cnt, self.seed, self.div, st["id"], self.dv, self.cnt,
+                  self.child_bits, 1 if self._once else 0, divided, self._err)
+        total = prefix_sum(be, ks).offsets(self.cnt, bound, self.off)  # each parent's first child slot
+        # the children's count, the id-overflow flag and the live count come back in one copy
         ks.launch("k_copy_int", 1, total, 0, self._div_out, 0)
         ks.launch("k_copy_int", 1, self._err, 0, self._div_out, 1)
-        c, err = (int(x) for x in be.to_host(self._div_out))
+        ks.launch("k_copy_int", 1, cnt, 0, self._div_out, 2)
+        c, err, n = (int(x) for x in be.to_host(self._div_out))
+        st.learn(n)
         if err:
             raise SimulationError(f"step {self.step_count}: a division child's id does not fit in 63 bits "
                                   f"(too many generations of division at {self.child_bits} bits per child index "

@@ -1,4 +1,4 @@
-"""The on-disk cache of compiled CPU kernels.
+"""The on-disk cache of compiled kernels (CPU launchers; CUDA launchers on a real GPU).
 
 Numba can cache a compiled function next to its source file, but it keys the cache on the
 function's own file only: a change in a device function it calls, or a different binding of
@@ -16,6 +16,9 @@ index (keyed on the launcher's bytecode and signature) does the rest. Several pr
 (pytest workers, MPI ranks) may share the directory: files are written to a temporary name
 and renamed, and identical content is never rewritten, so numba's source stamp stays valid.
 
+CUDA launchers are cached the same way (numba-cuda's cache stores the device code and keys
+it on the GPU's compute capability too); the CUDA simulator has no cache.
+
 ``PARTICLESIM_CACHE_DIR`` chooses the directory (default ``$XDG_CACHE_HOME/particlesim`` or
 ``~/.cache/particlesim``); ``PARTICLESIM_CACHE=0`` turns the cache off.
 """
@@ -32,16 +35,19 @@ _FINGERPRINTS = {}
 WRITE_FAILURES = []
 
 
-def _tolerate_failed_saves():
+def tolerate_failed_saves(cache_class=None):
     """A kernel that cannot be saved to the cache (ENOSPC, EFBIG under ``ulimit -f``, a read-only
     directory) must not fail the run that compiled it: numba's save raises the OSError into the
     compiling call, which would end a simulation over a cache. Saved or not, the compiled code
-    is in memory; the failure is recorded in :data:`WRITE_FAILURES`."""
-    from numba.core import caching
+    is in memory; the failure is recorded in :data:`WRITE_FAILURES`. ``cache_class``: numba's
+    ``Cache`` (the default) or numba-cuda's, which is a class of its own."""
+    if cache_class is None:
+        from numba.core import caching
+        cache_class = caching.Cache
 
-    if getattr(caching.Cache.save_overload, "_particlesim", False):
+    if getattr(cache_class.save_overload, "_particlesim", False):
         return
-    orig = caching.Cache.save_overload
+    orig = cache_class.save_overload
 
     def save_overload(self, sig, data):
         try:
@@ -50,10 +56,10 @@ def _tolerate_failed_saves():
             WRITE_FAILURES.append(f"{getattr(e, 'filename', None) or getattr(self, '_cache_path', '?')}: {e.strerror or e}")
 
     save_overload._particlesim = True
-    caching.Cache.save_overload = save_overload
+    cache_class.save_overload = save_overload
 
 
-_tolerate_failed_saves()
+tolerate_failed_saves()
 
 
 def enabled():

@@ -139,6 +139,20 @@ class CUDATarget:
             raise RuntimeError("backend 'cuda': no CUDA GPU is available "
                                "(set NUMBA_ENABLE_CUDASIM=1 to run on the CUDA simulator)")
         self.threads = 64 if self.simulator else 128
+        if not self.simulator:
+            try:   # numba-cuda >= 0.2x has a caching module of its own; older ones use numba's
+                from numba.cuda.core import caching as cuda_caching
+                cache.tolerate_failed_saves(cuda_caching.Cache)
+            except ImportError:
+                pass
+
+    def _cached_source(self, digest, name, src, what):
+        """(path or None, code): a launcher's source compiled from a file in the disk cache
+        named by the kernel digest, so numba-cuda can cache its device code as the CPU target
+        does its machine code (compiling a launcher for the GPU takes 0.1-1 s; a run reaches
+        20-60 of them). None on the simulator, which has no cache, or with the cache off."""
+        path = cache.launcher_path(digest, name, src) if digest and not self.simulator else None
+        return path, compile(src, path or f"<particlesim {what} {name}>", "exec")
 
     def primitives(self):
         # defined by exec in a namespace whose ``cuda`` is the module itself: the CUDA
@@ -167,8 +181,9 @@ class CUDATarget:
                f"    if i < _n_:\n"
                f"        {name}(i{', ' if a else ''}{a})\n")
         loc = {}
-        exec(compile(src, f"<particlesim launcher {name}>", "exec"), ns, loc)
-        lk = self.cuda.jit(loc[f"launch_{name}"])
+        path, code = self._cached_source(digest, name, src, "launcher")
+        exec(code, ns, loc)
+        lk = self.cuda.jit(loc[f"launch_{name}"], cache=path is not None)
         if self.simulator:
             lk._particlesim_body = ns[name]   # what :meth:`run` calls element by element
         return lk
@@ -192,8 +207,9 @@ class CUDATarget:
                f"            {name}(i, _tile_, min({T}, _nj_ - _j0_), _j0_{a})\n"
                f"        cuda.syncthreads()\n")
         loc = {}
-        exec(compile(src, f"<particlesim tile launcher {name}>", "exec"), ns, loc)
-        return self.cuda.jit(loc[f"launch_{name}"])
+        path, code = self._cached_source(digest, name, src, "tile launcher")
+        exec(code, ns, loc)
+        return self.cuda.jit(loc[f"launch_{name}"], cache=path is not None)
 
     def run(self, launcher, n, args):
         blocks = (n + self.threads - 1) // self.threads

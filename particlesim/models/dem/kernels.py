@@ -80,9 +80,15 @@ def contact_law(rx, ry, rz, r2, dd, vx, vy, vz, kn, kt, eta, ux, uy, uz):
 
 @device
 def dem_term(acc, k, j, rx, ry, rz, r2, data, mp):
+    """The contact force on k from j, added to ``acc``; zero (``acc`` unchanged) unless r2 < D^2.
+
+    Branch-free: the law is evaluated for every candidate and weighted by 0 or 1. Candidates
+    sit at about the contact distance (a resting pile: ``r2 < D^2`` decided by round-off), so a
+    branch there is mispredicted about every other pair; the weight costs a few multiplies. A
+    touching pair's force has the same bits as the branch gave (x 1.0), and an apart pair adds
+    exact zeros."""
     dd = pair_contact_distance(data, mp, k, j)  # noqa: F821
-    if r2 >= dd * dd:
-        return acc
+    w = real(1.0) if r2 < dd * dd else real(0.0)  # noqa: F821
     vel = data[1]
     vx = vel[0, j] - vel[0, k]
     vy = vel[1, j] - vel[1, k]
@@ -91,7 +97,9 @@ def dem_term(acc, k, j, rx, ry, rz, r2, data, mp):
     # coincident centres: a fixed, antisymmetric normal (by index order)
     nx, ny, nz, a, b = contact_law(rx, ry, rz, r2, dd, vx, vy, vz, mp[0], mp[3],  # noqa: F821
                                    pair_damping(data, mp, k, j), real(1.0) if j > k else real(-1.0), z, z)  # noqa: F821
-    c = mp[4]
+    a *= w
+    b *= w
+    c = mp[4] * w
     return (acc[0] + a * nx + b * vx + c * rx,
             acc[1] + a * ny + b * vy + c * ry,
             acc[2] + a * nz + b * vz + c * rz)
@@ -224,7 +232,6 @@ def k_pair_force_half(i, colour, nb, n, gp, gi, lists, data, mp, fs):
     lx = gp[6]
     ly = gp[7]
     lz = gp[8]
-    cut2 = gp[9]
     for k in range(k0, k1):
         xk = pos[0, k]
         yk = pos[1, k]
@@ -238,14 +245,15 @@ def k_pair_force_half(i, colour, nb, n, gp, gi, lists, data, mp, fs):
             ry = grid_min_image(pos[1, j] - yk, ly, py)  # noqa: F821
             rz = grid_min_image(pos[2, j] - zk, lz, pz)  # noqa: F821
             r2 = rx * rx + ry * ry + rz * rz
-            if r2 < cut2:
-                f = pair_term(pair_init(k, data, mp), k, j, rx, ry, rz, r2, data, mp)  # noqa: F821
-                ax += f[0]
-                ay += f[1]
-                az += f[2]
-                fs[0, j] -= f[0]
-                fs[1, j] -= f[1]
-                fs[2, j] -= f[2]
+            # no cutoff test: pair_term (dem_term) is zero past the contact distance itself,
+            # without a branch (see dem_term); the kept candidates are all near contact
+            f = pair_term(pair_init(k, data, mp), k, j, rx, ry, rz, r2, data, mp)  # noqa: F821
+            ax += f[0]
+            ay += f[1]
+            az += f[2]
+            fs[0, j] -= f[0]
+            fs[1, j] -= f[1]
+            fs[2, j] -= f[2]
         fs[0, k] = ax
         fs[1, k] = ay
         fs[2, k] = az

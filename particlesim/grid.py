@@ -181,12 +181,24 @@ class UniformGrid:
             raise RuntimeError("UniformGrid.gather before any build")
         if kind == "atomic":
             return tuple(arrays.values())
-        data = []
         with self._phase(timer, "reorder"):
-            for name, a in arrays.items():
-                dst = self._scratch(name, a)
-                self.ks.launch("k_gather_vec" if a.ndim == 2 else "k_gather_scalar", n, perm, a, dst)
-                data.append(dst)
+            return self._gather_arrays(self.ks, n, perm, arrays)
+
+    def _gather_arrays(self, ks, n, perm, arrays):
+        """The scratch copies of ``arrays`` in the order ``perm`` (tuple, in ``arrays`` order);
+        two 3-vectors in a row share one launch."""
+        items = list(arrays.items())
+        data = [self._scratch(name, a) for name, a in items]
+        k = 0
+        while k < len(items):
+            a = items[k][1]
+            if (a.ndim == 2 and a.shape[0] == 3 and k + 1 < len(items) and items[k + 1][1].ndim == 2
+                    and items[k + 1][1].shape[0] == 3 and items[k + 1][1].dtype == a.dtype):
+                ks.launch("k_gather_vec2", n, perm, a, items[k + 1][1], data[k], data[k + 1])
+                k += 2
+                continue
+            ks.launch("k_gather_vec" if a.ndim == 2 else "k_gather_scalar", n, perm, a, data[k])
+            k += 1
         return tuple(data)
 
     def regather(self, n, arrays, timer=None):
@@ -208,11 +220,7 @@ class UniformGrid:
         with self._phase(timer, "reorder"):
             start = self.cell_start
             ks.launch("k_cell_starts", n + 1, skeys, n, self.n_hash, start)
-            data = []
-            for name, a in arrays.items():
-                dst = self._scratch(name, a)
-                ks.launch("k_gather_vec" if a.ndim == 2 else "k_gather_scalar", n, perm, a, dst)
-                data.append(dst)
+            data = list(self._gather_arrays(ks, n, perm, arrays))
         self.sorted_keys = skeys
         self._view = ("sort", perm)
         self._table = ((start,), perm)

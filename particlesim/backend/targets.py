@@ -117,6 +117,18 @@ class CPUTarget:
         return set(self.REASSOC_FLAGS | (self.APPROX_FLAGS if approx else frozenset()))
 
     def run(self, launcher, n, args):
+        if n == 1 and self.parallel:
+            # one element cannot use a second thread, but a parfor wakes every thread for it:
+            # 18 us against 5 us on the calling thread alone (a flag cleared, a scan's top level,
+            # a count copied; measured at 2 threads with the passive wait policy)
+            k = numba.get_num_threads()
+            if k > 1:
+                numba.set_num_threads(1)
+                try:
+                    launcher(n, *args)
+                finally:
+                    numba.set_num_threads(k)
+                return
         launcher(n, *args)
 
 

@@ -35,6 +35,19 @@ def k_gather_vec(i, order, src, dst):
 
 
 @kernel
+def k_gather_vec2(i, order, a, b, da, db):
+    """``k_gather_vec`` of two 3-vector arrays in one launch (positions and velocities: one
+    parallel region a step instead of two)."""
+    j = order[i]
+    da[0, i] = a[0, j]
+    da[1, i] = a[1, j]
+    da[2, i] = a[2, j]
+    db[0, i] = b[0, j]
+    db[1, i] = b[1, j]
+    db[2, i] = b[2, j]
+
+
+@kernel
 def k_gather_scalar(i, order, src, dst):
     dst[i] = src[order[i]]
 

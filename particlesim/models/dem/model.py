@@ -36,15 +36,16 @@ COLLISIONS = {
     "grid": (choice("sort", "atomic"), "sort"),
     "hash": (choice("linear", "morton"), "linear"),
     "max_per_cell": (integer(1), 8),
-    # Verlet list skin (length units, or "auto": 0.1875 x the contact distance on the CPU; none on
+    # Verlet list skin (length units, or "auto": 0.3125 x the contact distance on the CPU; none on
     # CUDA, with [[pour]] or a fast start); 0: the 27-cell loop at every force pass
     "skin": (lambda v: v if v == "auto" else nonneg(v), "auto"),
 }
 
 #: ``skin = "auto"``: the skin as a fraction of the contact distance. Measured on the cube run
-#: and the 65,536 bench, interleaved (docs/performance.md): 3/16 beat 1/8 and 1/4 on the run
-#: (fewer builds: 359 against 519) and was level on the bench
-AUTO_SKIN_FRACTION = 0.1875
+#: and the 65,536 bench, interleaved (docs/performance.md): with the branch-free contact term a
+#: candidate costs little, so 5/16 beat 3/16, 1/4 and 3/8 on the cube (223 builds against 359,
+#: 274 and 188) and was level on the bench
+AUTO_SKIN_FRACTION = 0.3125
 #: ``skin = "auto"`` takes no list when the fastest sphere of the start moves more than this
 #: fraction of the skin per step: the list would be rebuilt every step or two (an explosion)
 AUTO_SKIN_MAX_MOVE = 0.25

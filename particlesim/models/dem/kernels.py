@@ -80,13 +80,18 @@ def contact_law(rx, ry, rz, r2, dd, vx, vy, vz, kn, kt, eta, ux, uy, uz):
 
 @device
 def dem_term(acc, k, j, rx, ry, rz, r2, data, mp):
-    """The contact force on k from j, added to ``acc``; zero (``acc`` unchanged) unless r2 < D^2.
+    """The contact force on k from j, added to ``acc``; ``acc`` itself unless r2 < D^2.
 
-    Branch-free: the law is evaluated for every candidate and weighted by 0 or 1. Candidates
-    sit at about the contact distance (a resting pile: ``r2 < D^2`` decided by round-off), so a
-    branch there is mispredicted about every other pair; the weight costs a few multiplies. A
-    touching pair's force has the same bits as the branch gave (x 1.0), and an apart pair adds
-    exact zeros."""
+    Branch-free where it matters: the law is evaluated for every candidate and weighted by 0 or 1.
+    Candidates sit at about the contact distance (a resting pile: ``r2 < D^2`` decided by
+    round-off), so a branch on it was mispredicted about every other pair. A touching pair's sum
+    has the bits the branch gave (x 1.0); a pair apart adds exact zeros. A NaN distance (a sphere
+    gone non-finite; its velocity makes its position NaN at the next drift) returns ``acc``
+    before the law (a test that is always true in a healthy run, so predicted), or the zero
+    weight would spread the NaN (0 x NaN) to every candidate, and the step's check would name a
+    neighbour instead of the sphere that failed."""
+    if not (r2 == r2):
+        return acc
     dd = pair_contact_distance(data, mp, k, j)  # noqa: F821
     w = real(1.0) if r2 < dd * dd else real(0.0)  # noqa: F821
     vel = data[1]

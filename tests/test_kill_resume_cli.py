@@ -21,19 +21,19 @@ pytestmark = pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs SI
 # PAUSE_FRAME (after its values, before its step) and says so on stdout
 CHILD = r"""
 import sys, time
-import h5py
 from particlesim import cli
+from particlesim.io import h5md
 pause_frame = int(sys.argv[1])
 count = {"frames": 0}
-orig = h5py.Dataset.__setitem__
-def hooked(self, key, value):
-    if self.name.endswith("position/step"):
+orig = h5md._put   # every dataset write of a frame goes through it
+def hooked(ds, start, values):
+    if ds.name.endswith("position/step"):
         if count["frames"] == pause_frame:
             print("pause", flush=True)
             time.sleep(120)
         count["frames"] += 1
-    return orig(self, key, value)
-h5py.Dataset.__setitem__ = hooked
+    return orig(ds, start, values)
+h5md._put = hooked
 sys.exit(cli.main(sys.argv[2:]))
 """
 

@@ -50,16 +50,16 @@ path, start, count = sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 pause = os.environ.get("PAUSE_AT")
 pk, where = (int(pause.split(":")[0]), pause.split(":")[1]) if pause else (-1, "")
 state = {"k": -1, "writes": 0}
-orig_set = h5py.Dataset.__setitem__
-def hooked(self, key, value):
+orig_put = h5md._put   # every dataset write of a frame goes through it
+def hooked(ds, start, values):
     if state["k"] == pk:
         state["writes"] += 1
         if where == "values" and state["writes"] == 2:
             print("pause", flush=True); time.sleep(60)
-        if where == "step" and self.name.endswith("position/step"):
+        if where == "step" and ds.name.endswith("position/step"):
             print("pause", flush=True); time.sleep(60)
-    return orig_set(self, key, value)
-h5py.Dataset.__setitem__ = hooked
+    return orig_put(ds, start, values)
+h5md._put = hooked
 if start == 0:
     w = h5md.TrajectoryWriter(path, n_capacity=t.N, overwrite=True, **t.BOX)
 else:
@@ -187,16 +187,16 @@ def test_write_failure_is_one_clean_oserror(tmp_path, monkeypatch):
         w.write_frame(10 * k, 0.1 * k, position=pos, velocity=-pos, ids=ids,
                       observables={"energy": e})
     calls = {"n": 0}
-    orig = h5py.Dataset.__setitem__
+    orig = h5md._put
 
-    def full(self, key, value):
+    def full(ds, start, values):
         calls["n"] += 1
         if calls["n"] == 2:  # after position, inside velocity: mid-frame
             raise OSError("Can't write data (file write failed: errno = 28, error "
                           "message = 'No space left on device')")
-        return orig(self, key, value)
+        return orig(ds, start, values)
 
-    monkeypatch.setattr(h5py.Dataset, "__setitem__", full)
+    monkeypatch.setattr(h5md, "_put", full)
     n, pos, ids, e = expected(3)
     with pytest.raises(OSError) as exc:
         w.write_frame(30, 0.3, position=pos, velocity=-pos, ids=ids,

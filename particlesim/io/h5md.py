@@ -117,6 +117,27 @@ class H5MDRecoveryWarning(UserWarning):
     frames were kept and dropped (see :attr:`Trajectory.dropped_frames`)."""
 
 
+def _put(ds, start, values):
+    """``ds[start:start + m] = values`` along axis 0 (``values``: ``(m,) + ds.shape[1:]``, or
+    ``(1, m2) + ...`` for the first ``m2`` rows of one frame of a per-particle element), with
+    axis 0 set to exactly ``start + m`` long (as ``ds.resize`` did before each write).
+
+    h5py's low-level calls: its ``resize`` and ``__setitem__`` cost 25 and 120 us in Python a
+    call (selection objects, dtype checks), 28 us together this way (measured). A frame makes
+    about 30 such writes; at 16,384 spheres that was half of its time.
+    """
+    arr = np.ascontiguousarray(values, dtype=ds.dtype)
+    shape = ds.id.shape
+    if arr.ndim != len(shape):
+        raise ValueError(f"{ds.name}: writing a {arr.ndim}-d block into a {len(shape)}-d dataset")
+    end = start + arr.shape[0]
+    if shape[0] != end:
+        ds.id.set_extent((end,) + tuple(shape[1:]))
+    fspace = ds.id.get_space()
+    fspace.select_hyperslab((start,) + (0,) * (len(shape) - 1), arr.shape)
+    ds.id.write(h5py.h5s.create_simple(arr.shape), fspace, arr)
+
+
 def _fill_for(dtype):
     """The padding value for a dataset of ``dtype``: NaN, -1, 0 or False."""
     dtype = np.dtype(dtype)
@@ -635,40 +656,33 @@ class TrajectoryWriter:
         # Phase 1: the values. Only the chunks that hold live rows are written, each
         # whole and once; the others stay unallocated and read as the fill value.
         for name, ds in self._elements.items():
-            if ds.shape[0] != k + 1:
-                ds.resize(k + 1, axis=0)
+            shape = ds.id.shape
             arr = data.get(name)
             if arr is None or n == 0:
+                if shape[0] != k + 1:
+                    ds.id.set_extent((k + 1,) + tuple(shape[1:]))
                 continue
             rows = ds.chunks[1]
-            m = min(ds.shape[1], -(-n // rows) * rows)
-            block = np.full((m,) + ds.shape[2:], _fill_for(ds.dtype), dtype=ds.dtype)
-            block[:n] = arr
-            ds[k, :m] = block
-        if self._edges_ds.shape[0] != k + 1:
-            self._edges_ds.resize(k + 1, axis=0)
-        self._edges_ds[k] = self._edges
+            m = min(shape[1], -(-n // rows) * rows)
+            block = np.full((1, m) + tuple(shape[2:]), _fill_for(ds.dtype), dtype=ds.dtype)
+            block[0, :n] = arr
+            _put(ds, k, block)
+        _put(self._edges_ds, k, np.asarray(self._edges)[None])
         for name, value in obs.items():
             ds = self._observables[name][2]
-            j = ds.shape[0]
             # a new frame-interval series also takes the first frame's sample (see write_frame)
             rows = 2 if (first_dt and name == FRAME_INTERVAL) else 1
-            ds.resize(j + rows, axis=0)
-            ds[j:j + rows] = value
+            _put(ds, ds.id.shape[0], np.full(rows, value))
         f.flush()
         # Phase 2: publish the frame. step goes last: its length (and the fill value in
         # an unwritten slot) is what readers count complete frames by.
         for name in obs:
             for ds, v, v0 in ((self._observables[name][1], time, self._last_time),
                               (self._observables[name][0], step, self._last_step)):
-                j = ds.shape[0]
                 vals = [v0, v] if (first_dt and name == FRAME_INTERVAL) else [v]
-                ds.resize(j + len(vals), axis=0)
-                ds[j:j + len(vals)] = vals
-        self._time.resize(k + 1, axis=0)
-        self._time[k] = time
-        self._step.resize(k + 1, axis=0)
-        self._step[k] = step
+                _put(ds, ds.id.shape[0], vals)
+        _put(self._time, k, [time])
+        _put(self._step, k, [step])
         f.flush()
         self._n_frames = k + 1
         self._last_step = step

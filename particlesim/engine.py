@@ -144,10 +144,17 @@ class Engine:
 
     def kernel_set(self, grid_bindings):
         """The compiled algorithm set for this scene's models plus ``grid_bindings``."""
-        b = dict(self.model_bindings)
-        b.update(wall_bindings(self.scene["box"]["boundary"]))
-        b.update(grid_bindings)
-        return self.be.kernel_set(self.precision, b)
+        # looked up several times a step: a memo keyed on the bindings as given (the sorted key
+        # and merged dicts of the backend's own cache cost 5 us a call)
+        key = (tuple(self.model_bindings.items()), tuple(grid_bindings.items()))
+        memo = self.__dict__.setdefault("_kernel_set_memo", {})
+        ks = memo.get(key)
+        if ks is None:
+            b = dict(self.model_bindings)
+            b.update(wall_bindings(self.scene["box"]["boundary"]))
+            b.update(grid_bindings)
+            ks = memo[key] = self.be.kernel_set(self.precision, b)
+        return ks
 
     def _box_parameters(self, dt, gravity=(0.0, 0.0, 0.0), damping=1.0):
         """``(ip, bc)`` for the integrators (kernels/integrate.py): ``ip = [dt, g (3), velocity

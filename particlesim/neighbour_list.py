@@ -99,12 +99,28 @@ class VerletList:
         self._nn = None
 
     # -- the bindings -----------------------------------------------------------------------
+    def _memo(self, what, grid, make, *extra):
+        """``make()`` once per (what, grid, its build kind, ``extra``): the bindings and kernel
+        sets are asked for several times a step (5-12 us each to make); a grid's build kind can
+        change (the atomic build falls back to sorting), and ``half`` may be switched off, so
+        both are part of the key."""
+        # kept on the grid, so it goes with it (an id could be reused by a later grid)
+        memo = grid.__dict__.setdefault("_list_memo", {})
+        key = (what, self, grid.build_kind, grid.hash_kind, self.half) + extra
+        v = memo.get(key)
+        if v is None:
+            v = memo[key] = make()
+        return v
+
     def pass_bindings(self, grid, own_cutoff=False):
         """Bindings that make a pair kernel's ``pair_sum`` walk this list (on ``grid``).
 
         ``own_cutoff``: the model's ``pair_term`` applies its own radii, all within the
         cutoff; every candidate is then offered to it with no cutoff branch (``any_distance``).
         """
+        return dict(self._memo("pass", grid, lambda: self._pass_bindings(grid, own_cutoff), own_cutoff))
+
+    def _pass_bindings(self, grid, own_cutoff):
         b = grid_bindings(grid.build_kind, grid.hash_kind, (bool(np.any(grid.periodic)),))
         b.update(pair_sum="list_sum", list_accept="any_distance" if own_cutoff else "within_cutoff", list_item=f"list_item_{self.layout}")
         return b
@@ -121,6 +137,9 @@ class VerletList:
         return grid.hash_kind == "linear" and not bool(np.any(grid.periodic))
 
     def _build_set(self, grid):
+        return self._memo("build", grid, lambda: self._make_build_set(grid))
+
+    def _make_build_set(self, grid):
         b = grid_bindings(grid.build_kind, grid.hash_kind, (bool(np.any(grid.periodic)),))
         b.update(pair_init="list_init", grid_scan="scan_store", list_store=f"list_store_{self.layout}",
                  list_capacity=f"list_capacity_{self.layout}")
@@ -133,6 +152,9 @@ class VerletList:
 
     def half_bindings(self, grid):
         """Bindings of the half pass's kernels (``k_pair_force_half``, ``k_pair_scalar_half``)."""
+        return dict(self._memo("half", grid, lambda: self._half_bindings(grid)))
+
+    def _half_bindings(self, grid):
         b = grid_bindings(grid.build_kind, grid.hash_kind, (bool(np.any(grid.periodic)),))
         b.update(list_item=f"list_item_{self.layout}")
         return b

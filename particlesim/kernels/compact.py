@@ -29,25 +29,13 @@ def k_tile_count_flags(i, flags, n, tile, counts):
 def k_tile_count_flags_live(i, flags, count, tile, counts):
     """``k_tile_count_flags`` over the live count on the device (``count[0]``): the launch is
     sized by a bound the host knows, so it needs no copy of the count."""
-    c = 0
-    b = i * tile
-    e = min(b + tile, count[0])
-    for k in range(b, e):
-        if flags[k] != 0:
-            c += 1
-    counts[i] = c
+    k_tile_count_flags(i, flags, count[0], tile, counts)  # noqa: F821
 
 
 @kernel
 def k_tile_compact_index_live(i, flags, count, tile, offsets, src_index):
     """``k_tile_compact_index`` over the live count on the device (``count[0]``)."""
-    o = offsets[i]
-    b = i * tile
-    e = min(b + tile, count[0])
-    for k in range(b, e):
-        if flags[k] != 0:
-            src_index[o] = k
-            o += 1
+    k_tile_compact_index(i, flags, count[0], tile, offsets, src_index)  # noqa: F821
 
 
 @kernel

@@ -383,6 +383,11 @@ def cmd_run(a):
     print(f"backend    {_backend_label(a.backend)}, {sim.precision}, {sim.integrator or 'model step'}, "
           f"grid {sim.grid.build_kind if sim.grid is not None else 'none'}"
           + (f", {_thread_summary()}" if a.backend == "cpu" else ""))
+    tuner = sim.thread_tuner() if hasattr(sim, "thread_tuner") else None
+    if tuner is not None and tuner.probes:
+        print(f"threads    adaptive: {tuner.probes} probe(s) of 1 thread against {tuner.full}; "
+              + (", ".join(f"{k} from step {s}" for s, k in tuner.history) if tuner.history
+                 else f"kept {tuner.full}"))
     print(f"particles  {sim.n}")
     neighbours = _neighbour_summary(sim)
     if neighbours:

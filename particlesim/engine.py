@@ -353,13 +353,37 @@ class Engine:
             # the run is cut into calls (output intervals), so that every check compares
             # check_every steps of growth
             self._energy_ref = (self.step_count, self.total_energy()) if self.conserves_energy else ()
-        for _ in range(nsteps):
-            for _ in range(self.substeps):
-                self._step_once()
-            self.step_count += 1
-            self.time = self.step_count * self.dt
-            if self.step_count % check == 0:
-                self.run_checks()
+        tuner = self.thread_tuner()
+        if tuner is None:
+            for _ in range(nsteps):
+                self._advance()
+                if self.step_count % check == 0:
+                    self.run_checks()
+            return
+        with tuner.stepping():
+            for _ in range(nsteps):
+                tuner.timed(self._advance)
+                if self.step_count % check == 0:
+                    self.run_checks()
+
+    def _advance(self):
+        for _ in range(self.substeps):
+            self._step_once()
+        self.step_count += 1
+        self.time = self.step_count * self.dt
+
+    def thread_tuner(self):
+        """The run's :class:`particlesim.thread_tuner.ThreadTuner` (all threads or one, whichever
+        steps faster), or None: one thread, the CUDA backend, ``PARTICLESIM_ADAPT_THREADS=0``."""
+        t = getattr(self, "_thread_tuner", False)
+        if t is False:
+            import numba
+            from . import thread_tuner
+            t = None
+            if thread_tuner.enabled(self.be.name) and numba.get_num_threads() > 1:
+                t = thread_tuner.ThreadTuner()
+            self._thread_tuner = t
+        return t
 
     # -- live-tunable parameters (particlesim.tunables) -----------------------------------------
     def tunables(self):

@@ -21,6 +21,7 @@ or the MPI one, with the same interface, so the model runs under ``mpirun`` unch
 >>> sim.run(100)
 >>> state = sim.host_state()       # dict of NumPy arrays, positions as (n, 3)
 """
+import contextlib
 import math
 import warnings
 
@@ -354,15 +355,12 @@ class Engine:
             # check_every steps of growth
             self._energy_ref = (self.step_count, self.total_energy()) if self.conserves_energy else ()
         tuner = self.thread_tuner()
-        if tuner is None:
+        with tuner.stepping() if tuner is not None else contextlib.nullcontext():
             for _ in range(nsteps):
-                self._advance()
-                if self.step_count % check == 0:
-                    self.run_checks()
-            return
-        with tuner.stepping():
-            for _ in range(nsteps):
-                tuner.timed(self._advance)
+                if tuner is None:
+                    self._advance()
+                else:
+                    tuner.timed(self._advance)
                 if self.step_count % check == 0:
                     self.run_checks()
 

@@ -127,10 +127,7 @@ class ParticleState:
     def count(self):
         """The live count on the device: an int64 array of one entry (kernels read ``[0]``)."""
         if self._count_stale:
-            if self.be.name == "cpu":
-                self._count[0] = self._n
-            else:
-                self._kernels().launch("k_set_count", 1, self._count, self._n)
+            self._kernels().launch("k_set_count", 1, self._count, self._n)
             self._count_stale = False
         return self._count
 
@@ -140,11 +137,7 @@ class ParticleState:
         m = int(m)
         if m == 0:
             return
-        cnt = self.count()
-        if self.be.name == "cpu":
-            cnt[0] += m
-        else:
-            self._kernels().launch("k_add_count", 1, cnt, m)
+        self._kernels().launch("k_add_count", 1, self.count(), m)
         if self._n is not None:
             self._n += m
         self._bound += m

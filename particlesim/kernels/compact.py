@@ -96,7 +96,7 @@ def k_put_scalar(i, src, dst, offset):
 @kernel
 def k_put_scalar_at_count(i, src, dst, count, offset):
     """dst[count[0] + offset + i] = src[i]: ``k_put_scalar`` at the live count on the device."""
-    dst[count[0] + offset + i] = src[i]
+    k_put_scalar(i, src, dst, count[0] + offset)  # noqa: F821
 
 
 @kernel
